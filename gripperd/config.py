@@ -1,0 +1,259 @@
+"""Configuration: frozen pydantic models loaded from TOML, SI units in every field name.
+
+A file may start with ``extends = "other.toml"`` (relative to itself): the other file is loaded
+first and this one's tables are merged over it, key by key.  Every error names the file and the
+dotted path of the field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+DEFAULT_CONFIG = CONFIG_DIR / "sim.toml"
+
+Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class ConfigError(Exception):
+    """A configuration file is missing, unreadable or invalid; the message says where."""
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class ActuatorParams(_Frozen):
+    """Comb-drive actuator, its clamped-clamped suspension and the actuated arm (Table I, §III)."""
+
+    finger_count: Annotated[int, Field(gt=0)]
+    permittivity_F_per_m: Positive
+    finger_thickness_m: Positive
+    finger_gap_m: Positive
+    youngs_modulus_Pa: Positive
+    suspension_inertia_m4: Positive
+    suspension_half_length_m: Positive
+    suspension_thickness_m: Positive
+    arm_length_m: Positive
+    force_point_m: Positive
+    arm_inertia_m4: Positive
+    density_kg_per_m3: Positive
+    flexure_inertia_m4: Positive
+    flexure_length_m: Positive
+    u_of_v: Literal["solve", "polynomial"] = "solve"
+    polynomial_u: tuple[Finite, ...] = Field(min_length=2)
+    # M_a and sigma_a are not published (SPEC inconsistency 3); these are documented assumptions.
+    mass_kg: Positive
+    damping_N_s_per_m: Positive
+
+    @model_validator(mode="after")
+    def _geometry(self) -> ActuatorParams:
+        if not self.force_point_m < self.arm_length_m:
+            raise ValueError("force_point_m (x_ea) must lie on the arm: x_ea < arm_length_m")
+        return self
+
+
+class SensingParams(_Frozen):
+    """Sensing arm, its suspension and the MS3110 readout sensitivity (§IV.B, eq 18)."""
+
+    suspension_point_m: Positive
+    suspension_width_m: Positive
+    suspension_thickness_m: Positive
+    suspension_half_length_m: Positive
+    mass_kg: Positive
+    damping_N_s_per_m: Positive
+    measured_tip_stiffness_N_per_m: Positive
+    sensitivity_N_per_V: Positive
+
+
+class BallParams(_Frozen):
+    """The gripped object: a glass ball, modelled as a spring (eq 15)."""
+
+    diameter_m: Positive
+    stiffness_N_per_m: Positive
+
+
+class PublishedModel(_Frozen):
+    """The paper's discrete coupled model, eq 17 (modal canonical form)."""
+
+    sample_rate_Hz: Positive
+    A: tuple[tuple[Finite, ...], ...]
+    B: tuple[Finite, ...]
+    C: tuple[Finite, ...]
+
+    @model_validator(mode="after")
+    def _shapes(self) -> PublishedModel:
+        n = len(self.A)
+        if n == 0 or any(len(row) != n for row in self.A):
+            raise ValueError("A must be a non-empty square matrix")
+        if len(self.B) != n or len(self.C) != n:
+            raise ValueError(f"B and C must have {n} elements, like A's rows")
+        return self
+
+
+class NoiseParams(_Frozen):
+    """Measured noise figures (§V.B) and the worst-case profile."""
+
+    measurement_variance_V2: NonNegative
+    input_variance_V2: NonNegative
+    worst_case_peak_to_peak_N: Positive
+    # Ratio of the paper's static peak-to-peak figure to its rms: 2.35 uN / sqrt(6.33e-5)*50 uN/V.
+    peak_to_peak_per_rms: Positive
+
+
+class DesignParams(_Frozen):
+    """Controller design choices (§V, §VI)."""
+
+    model: Literal["published", "physical"] = "published"
+    operating_voltage_V: Positive
+    state_bounds: tuple[Positive, ...]
+    voltage_bound_V: Positive
+    weighting: Literal["paper", "bryson"] = "paper"
+    kalman: Literal["dare", "paper"] = "dare"
+    paper_kalman_gain: tuple[Finite, ...]
+    transport_delay_samples: Annotated[int, Field(ge=0, le=8)] = 0
+
+
+class LimitParams(_Frozen):
+    """Hard limits, checked at load and enforced by the safety chain."""
+
+    voltage_max_V: Annotated[float, Field(gt=0.0, le=200.0, allow_inf_nan=False)]
+    slew_V_per_s: Positive
+    force_max_N: Annotated[float, Field(gt=0.0, le=120e-6, allow_inf_nan=False)]
+    approach_slew_V_per_s: Positive
+    force_ramp_N_per_s: Positive
+
+
+class ReadoutParams(_Frozen):
+    """The DAQ channel that samples the MS3110 output."""
+
+    adc_min_V: Finite
+    adc_max_V: Finite
+    adc_bits: Annotated[int, Field(ge=8, le=24)]
+    saturation_margin_V: NonNegative
+    offset_V: Finite
+
+    @model_validator(mode="after")
+    def _range(self) -> ReadoutParams:
+        if not self.adc_min_V < self.offset_V < self.adc_max_V:
+            raise ValueError("need adc_min_V < offset_V < adc_max_V")
+        return self
+
+
+class AmplifierParams(_Frozen):
+    """High-voltage amplifier path: DAQ output times a fixed gain."""
+
+    gain_V_per_V: Positive
+    input_max_V: Positive
+    slew_V_per_s: Positive
+
+
+class SimParams(_Frozen):
+    """The simulated rig: the plant may differ from the design model (mismatch studies)."""
+
+    seed: int = 0
+    noise_profile: Literal["paper", "worst_case", "none"] = "paper"
+    contact_voltage_V: Positive
+    ball_diameter_m: Positive | None = None
+    gain_factor: Positive = 1.0
+    ball_stiffness_factor: Positive = 1.0
+    sensor_offset_drift_N_per_s: Finite = 0.0
+    interferometer_noise_m: NonNegative
+    approach_mode: Literal["nonlinear", "linear"] = "nonlinear"
+
+
+class LoopParams(_Frozen):
+    """The fixed-rate loop."""
+
+    rate_Hz: Positive
+    clock: Literal["sim", "host", "device"] = "sim"
+    tare_s: Positive
+    telemetry_block: Annotated[int, Field(gt=0, le=65536)] = 200
+
+
+class Config(_Frozen):
+    """The whole configuration of one rig."""
+
+    actuator: ActuatorParams
+    sensing: SensingParams
+    ball: BallParams
+    published_model: PublishedModel
+    noise: NoiseParams
+    design: DesignParams
+    limits: LimitParams
+    readout: ReadoutParams
+    amplifier: AmplifierParams
+    sim: SimParams
+    loop: LoopParams
+    source_text: str = Field(default="", exclude=True, repr=False)
+
+    @model_validator(mode="after")
+    def _consistency(self) -> Config:
+        n = len(self.published_model.A)
+        if len(self.design.state_bounds) != n:
+            raise ValueError(f"design.state_bounds needs {n} values, one per model state")
+        if len(self.design.paper_kalman_gain) != n:
+            raise ValueError(f"design.paper_kalman_gain needs {n} values")
+        if not math.isclose(self.loop.rate_Hz, self.published_model.sample_rate_Hz):
+            raise ValueError("loop.rate_Hz must equal published_model.sample_rate_Hz")
+        amp_max = self.amplifier.gain_V_per_V * self.amplifier.input_max_V
+        if self.limits.voltage_max_V > amp_max:
+            raise ValueError(
+                f"limits.voltage_max_V {self.limits.voltage_max_V} exceeds what the amplifier "
+                f"can give ({amp_max} V)"
+            )
+        if self.design.operating_voltage_V >= self.limits.voltage_max_V:
+            raise ValueError("design.operating_voltage_V must be below limits.voltage_max_V")
+        return self
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any], str]:
+    path = path.resolve()
+    if path in chain:
+        raise ConfigError(f"{path}: 'extends' loops back to itself")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read configuration ({exc.strerror})") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data, text
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: 'extends' must be a file name")
+    base, base_text = _read_toml(path.parent / parent, (*chain, path))
+    return _merge(base, data), f"{base_text}\n# ---- {path.name}\n{text}"
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a configuration file; raises ConfigError naming file and field."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    data, text = _read_toml(path)
+    try:
+        return Config.model_validate({**data, "source_text": text})
+    except ValidationError as exc:
+        lines = []
+        for err in exc.errors():
+            where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+            lines.append(f"{path}: field '{where}': {err['msg']}")
+        raise ConfigError("\n".join(lines)) from None

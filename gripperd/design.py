@@ -1,0 +1,173 @@
+"""Controller design: Bryson weights, dlqr (eq 20), prefilter (eq 22), steady-state Kalman gain.
+
+All Riccati equations are solved by python-control / scipy.  The design model's input is the
+voltage deviation from V_in0 and its output the force deviation, in newtons; the measurement is
+Vout in volts, ``y = C x / S_n + v`` (eq 18).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import control
+import numpy as np
+import scipy.linalg
+
+from gripperd.config import Config
+from gripperd.metrics import StepFigures, step_figures
+from gripperd.physics import StateSpace, design_model
+
+
+def with_input_delay(model: StateSpace, samples: int) -> StateSpace:
+    """Augment a discrete model with a ``samples``-long transport delay on its input.
+
+    The extra states hold the last inputs: x+ = A x + B u[k-d], so the delay becomes part of the
+    design and the estimator is fed the input that really reaches the plant.
+    """
+    if samples == 0:
+        return model
+    n, d = model.A.shape[0], samples
+    A = np.zeros((n + d, n + d))
+    A[:n, :n] = model.A
+    A[:n, n:n + 1] = model.B
+    A[n:n + d - 1, n + 1:n + d] = np.eye(d - 1)
+    B = np.zeros((n + d, 1))
+    B[n + d - 1, 0] = 1.0
+    C = np.hstack([model.C, np.zeros((1, d))])
+    return StateSpace(A, B, C, model.dt)
+
+
+def weights(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, R) from sup(X), sup(V).
+
+    ``bryson``: Q = diag(1/sup(x_i)^2), R = 1/sup(V)^2.  ``paper``: the paper's normalisation,
+    Q = diag(sup(x_1)^2/sup(x_i)^2) and R = 1 (which drops sup(V); §VI gives R = 1,
+    Q = diag(1, 10, 1, 1000)).
+    """
+    sup = np.asarray(cfg.design.state_bounds, dtype=float)
+    if cfg.design.weighting == "bryson":
+        return np.diag(1.0 / sup**2), np.array([[1.0 / cfg.design.voltage_bound_V**2]])
+    return np.diag(sup[0] ** 2 / sup**2), np.array([[1.0]])
+
+
+def prefilter(model: StateSpace, Kc: np.ndarray) -> float:
+    """eq 22: Lc = [C (I - (A - B Kc))^-1 B]^-1, unity static gain from reference to force."""
+    n = model.A.shape[0]
+    g = model.C @ np.linalg.solve(np.eye(n) - (model.A - model.B @ Kc), model.B)
+    return float(1.0 / g[0, 0])
+
+
+def estimator_covariances(A: np.ndarray, Cy: np.ndarray, M: np.ndarray, Qw: np.ndarray,
+                          Rv: float) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state (prior, posterior) error covariances of the filter with update gain M.
+
+    Valid for any stabilising M (optimal or not), from the discrete Lyapunov equation of the
+    prior error e- (k+1) = A (I - M Cy) e- + A M v + w, and the Joseph form for the posterior.
+    """
+    n = A.shape[0]
+    I_MC = np.eye(n) - M @ Cy
+    F = A @ I_MC
+    prior = scipy.linalg.solve_discrete_lyapunov(F, A @ M @ M.T @ A.T * Rv + Qw)
+    post = I_MC @ prior @ I_MC.T + M @ M.T * Rv
+    return prior, post
+
+
+@dataclass(frozen=True)
+class Design:
+    """Everything the runtime compensator and the reports need, computed once."""
+
+    model: StateSpace
+    model_source: str
+    operating_voltage_V: float
+    sensitivity_N_per_V: float
+    Q: np.ndarray
+    R: np.ndarray
+    Kc: np.ndarray  # (1, n)
+    Lc: float
+    Cy: np.ndarray  # (1, n) volts of Vout per state unit
+    M: np.ndarray  # (n, 1) measurement-update gain
+    kalman_source: str
+    P_prior: np.ndarray
+    P_post: np.ndarray
+    optimal_M: np.ndarray
+    Rv: float  # measurement noise variance, V^2
+    Qw: np.ndarray  # process noise covariance, B B^T var(v_input)
+    closed_loop: StepFigures = field(compare=False)
+
+    @property
+    def predictor_gain(self) -> np.ndarray:
+        """A M: the gain of the one-step predictor form."""
+        return self.model.A @ self.M
+
+    @property
+    def estimate_error_std_N(self) -> float:
+        """sqrt(C P C^T): steady-state std of the force estimate's error (posterior)."""
+        return float(np.sqrt((self.model.C @ self.P_post @ self.model.C.T)[0, 0]))
+
+    @property
+    def measurement_std_N(self) -> float:
+        """Std of the raw force measurement's error: sqrt(Rv) S_n."""
+        return float(np.sqrt(self.Rv) * self.sensitivity_N_per_V)
+
+    def estimator_poles(self) -> np.ndarray:
+        A = self.model.A
+        return np.linalg.eigvals(A - A @ self.M @ self.Cy)
+
+    def controller_poles(self) -> np.ndarray:
+        return np.linalg.eigvals(self.model.A - self.model.B @ self.Kc)
+
+
+def closed_loop_step(model: StateSpace, Kc: np.ndarray, Lc: float, reference_N: float,
+                     ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noise-free closed loop on the design model: (t, force, voltage deviation)."""
+    n = model.A.shape[0]
+    x = np.zeros((n, 1))
+    force = np.empty(ticks)
+    volts = np.empty(ticks)
+    for k in range(ticks):
+        u = float((-Kc @ x)[0, 0] + Lc * reference_N)
+        force[k] = (model.C @ x)[0, 0]
+        volts[k] = u
+        x = model.A @ x + model.B * u
+    return np.arange(ticks) * model.dt, force, volts
+
+
+def design(cfg: Config, reference_N: float = 10e-6) -> Design:
+    """The paper's LQG design from a configuration."""
+    base, source = design_model(cfg)
+    model = with_input_delay(base, cfg.design.transport_delay_samples)
+    n, n0 = model.A.shape[0], base.A.shape[0]
+    Q0, R = weights(cfg)
+    Q = np.zeros((n, n))
+    Q[:n0, :n0] = Q0
+    Kc, _, _ = control.dlqr(model.A, model.B, Q, R)
+    Kc = np.asarray(Kc).reshape(1, n)
+    Lc = prefilter(model, Kc)
+
+    S_n = cfg.sensing.sensitivity_N_per_V
+    Cy = model.C / S_n
+    Rv = cfg.noise.measurement_variance_V2
+    # process noise w = B v_input enters with the plant input, i.e. before the delay line
+    G = np.vstack([base.B, np.zeros((n - n0, 1))]) if n > n0 else model.B
+    Qw = G @ G.T * cfg.noise.input_variance_V2
+    _, P_opt, _ = control.dlqe(model.A, G, Cy, np.array([[cfg.noise.input_variance_V2]]),
+                               np.array([[Rv]]))
+    P_opt = np.asarray(P_opt)
+    M_opt = P_opt @ Cy.T / float((Cy @ P_opt @ Cy.T)[0, 0] + Rv)
+    if cfg.design.kalman == "paper":
+        if n != n0:
+            raise ValueError("the paper's printed Kalman gain has no delay states; use 'dare'")
+        M = np.asarray(cfg.design.paper_kalman_gain, dtype=float).reshape(n, 1)
+        source_k = "paper's printed Ke (preset)"
+    else:
+        M = M_opt
+        source_k = "steady-state DARE from the noise covariances"
+    P_prior, P_post = estimator_covariances(model.A, Cy, M, Qw, Rv)
+
+    ticks = int(round(0.02 / model.dt))
+    t, force, volts = closed_loop_step(model, Kc, Lc, reference_N, ticks)
+    figures = step_figures(t, force, 0.0, reference_N, volts)
+    return Design(model=model, model_source=source, operating_voltage_V=cfg.design.operating_voltage_V,
+                  sensitivity_N_per_V=S_n, Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
+                  kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
+                  closed_loop=figures, Rv=Rv, Qw=Qw)

@@ -1,0 +1,306 @@
+"""The FT-G100 physics: electrostatic actuator (eqs 1-9), sensing arm (eqs 13-14), coupled model.
+
+Equation numbers are the paper's.  Everything is SI.  The nonlinear suspension is written in terms
+of the axial-load parameter ``u`` (eq 4); the expressions of eqs 2, 3 and 7 cancel
+catastrophically for small ``u`` (``u - tanh u`` ~ u**3/3, the bracket of eq 3 ~ 2 u**4/15), so
+both are evaluated from their Taylor series below ``SERIES_BELOW`` and directly above it.  All
+functions accept real or complex arrays, which makes exact complex-step derivatives available.
+
+Conventions (the paper's eq 12/16): the actuated-arm state is the tip displacement ``y_a(L)``; the
+suspension deflects by ``y_a(x_ea) = (x_ea/L) y_a(L)`` (eq 5) and the electrostatic and ball
+forces are referred to the tip by the lever ratio, so that the tangent tip stiffness is
+``K_la = K_nl + dK_nl/dy * y`` (eq 12).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.signal
+
+from gripperd.config import ActuatorParams, BallParams, Config, PublishedModel, SensingParams
+
+SERIES_BELOW = 0.1
+"""Below this |u| the series forms are used (truncation error < 1e-14 relative there)."""
+
+# u - tanh(u) = sum c_k u**k, k = 3, 5, ..., 13 (from the Bernoulli-number series of tanh)
+_UMT = ((3, 1 / 3), (5, -2 / 15), (7, 17 / 315), (9, -62 / 2835), (11, 1382 / 155925),
+        (13, -21844 / 6081075))
+# 3/2 - tanh(u)**2/2 - 3 tanh(u)/(2u) = sum d_k u**k, k = 4, 6, ..., 12
+_GQ = ((4, 2 / 15), (6, -34 / 315), (8, 62 / 945), (10, -5528 / 155925), (12, 109220 / 6081075))
+
+UMethod = Literal["solve", "polynomial"]
+
+
+def _series(u: np.ndarray, terms: tuple[tuple[int, float], ...]) -> np.ndarray:
+    """Horner evaluation of sum c u**k over terms whose powers step by 2."""
+    u2 = u * u
+    acc = np.zeros_like(u)
+    for _, c in reversed(terms):
+        acc = acc * u2 + c
+    return acc * u ** terms[0][0]
+
+
+def u_minus_tanh(u: np.ndarray) -> np.ndarray:
+    """``u - tanh(u)`` without cancellation."""
+    u = np.asarray(u)
+    small = np.abs(u) < SERIES_BELOW
+    safe = np.where(small, 1.0, u)
+    return np.where(small, _series(u, _UMT), safe - np.tanh(safe))
+
+
+def q_bracket(u: np.ndarray) -> np.ndarray:
+    """The bracket of eq 3, ``3/2 - tanh(u)^2/2 - 3 tanh(u)/(2u)``, without cancellation."""
+    u = np.asarray(u)
+    small = np.abs(u) < SERIES_BELOW
+    safe = np.where(small, 1.0, u)
+    t = np.tanh(safe)
+    return np.where(small, _series(u, _GQ), 1.5 - 0.5 * t * t - 1.5 * t / safe)
+
+
+def complex_step(f, x: np.ndarray, h: float = 1e-30) -> np.ndarray:
+    """Derivative of an analytic real function by the complex step (exact to rounding)."""
+    x = np.asarray(x, dtype=float)
+    return np.imag(f(x + 1j * h * np.maximum(1.0, np.abs(x)))) / (h * np.maximum(1.0, np.abs(x)))
+
+
+@dataclass(frozen=True)
+class Actuator:
+    """Electrostatic comb drive with a nonlinear clamped-clamped suspension (eqs 1-9, App. A)."""
+
+    p: ActuatorParams
+
+    @property
+    def force_coefficient_N_per_V2(self) -> float:
+        """eq 1: F_elec = c V^2 with c = Na eps hz / (2 g)."""
+        p = self.p
+        return p.finger_count * p.permittivity_F_per_m * p.finger_thickness_m / (2 * p.finger_gap_m)
+
+    @property
+    def k16_N_per_m(self) -> float:
+        """16 E Is / Ls^3, the factor of eqs 6 and 7."""
+        p = self.p
+        return 16 * p.youngs_modulus_Pa * p.suspension_inertia_m4 / p.suspension_half_length_m**3
+
+    @property
+    def linear_stiffness_N_per_m(self) -> float:
+        """K_l = 48 E Is / Ls^3."""
+        return 3.0 * self.k16_N_per_m
+
+    @property
+    def lever(self) -> float:
+        """L / x_ea (eq 5)."""
+        return self.p.arm_length_m / self.p.force_point_m
+
+    @property
+    def flexure_stiffness_N_per_m(self) -> float:
+        """K_pr = E I_pr / (l_pr x_ea L), Appendix A eq 26."""
+        p = self.p
+        return p.youngs_modulus_Pa * p.flexure_inertia_m4 / (
+            p.flexure_length_m * p.force_point_m * p.arm_length_m
+        )
+
+    def electrostatic_force(self, v):
+        """eq 1, newtons."""
+        return self.force_coefficient_N_per_V2 * np.asarray(v) ** 2
+
+    # --- the suspension as functions of u -------------------------------------------------
+    def suspension_deflection(self, u):
+        """eq 2: y_a(x_ea) in metres."""
+        es = self.p.suspension_thickness_m
+        return es * np.sqrt(2 / 3) * u_minus_tanh(u) / np.sqrt(q_bracket(u))
+
+    def suspension_force(self, u):
+        """eq 6: the force at the suspension's middle that produces the load parameter u."""
+        es = self.p.suspension_thickness_m
+        return self.k16_N_per_m * es * np.sqrt(2 / 3) * np.asarray(u) ** 3 / np.sqrt(q_bracket(u))
+
+    def stiffness_of_u(self, u):
+        """eq 7: K_nl(u) = F / y_a(x_ea)."""
+        u = np.asarray(u)
+        small = np.abs(u) < 1e-300
+        safe = np.where(small, 1.0, u)
+        k = self.k16_N_per_m * safe**3 / u_minus_tanh(safe)
+        return np.where(small, self.linear_stiffness_N_per_m, k)
+
+    # --- u(V) -------------------------------------------------------------------------------
+    def u_of_voltage(self, v, method: UMethod | None = None) -> np.ndarray:
+        """u(V_in): eq 8 solved numerically (``solve``) or the paper's eq 9 (``polynomial``)."""
+        method = method or self.p.u_of_v
+        v = np.abs(np.asarray(v, dtype=float))
+        if method == "polynomial":
+            return np.polyval(np.asarray(self.p.polynomial_u), v)
+        return self._solve_u(self.electrostatic_force(v))
+
+    def _solve_u(self, force) -> np.ndarray:
+        """Invert eq 6 (monotone in u) by vectorised bisection, then polish with Newton."""
+        shape = np.shape(force)
+        force = np.atleast_1d(np.asarray(force, dtype=float))
+        lo = np.zeros_like(force)
+        hi = np.ones_like(force)
+        for _ in range(64):
+            grow = self.suspension_force(hi) < force
+            if not grow.any():
+                break
+            hi = np.where(grow, hi * 2.0, hi)
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            below = self.suspension_force(mid) < force
+            lo = np.where(below, mid, lo)
+            hi = np.where(below, hi, mid)
+            if np.all(hi - lo <= 4e-16 * np.maximum(hi, 1e-300)):
+                break
+        u = 0.5 * (lo + hi)
+        for _ in range(2):
+            pos = u > 0
+            d = complex_step(self.suspension_force, np.where(pos, u, 1.0))
+            u = np.where(pos, u - (self.suspension_force(np.where(pos, u, 1.0)) - force) / d, u)
+        return np.where(force > 0, u, 0.0).reshape(shape)
+
+    # --- characteristics in terms of the voltage -------------------------------------------
+    def stiffness(self, v, method: UMethod | None = None):
+        """K_nl(V_in), eq 7 with u(V)."""
+        return self.stiffness_of_u(self.u_of_voltage(v, method))
+
+    def tip_displacement(self, v, method: UMethod | None = None):
+        """y_a(L) by the nonlinear theory, eqs 2 and 5, metres."""
+        return self.lever * self.suspension_deflection(self.u_of_voltage(v, method))
+
+    def linear_tip_displacement(self, v):
+        """y_a(L) by the linear theory: (L/x_ea) F_elec / K_l."""
+        return self.lever * self.electrostatic_force(v) / self.linear_stiffness_N_per_m
+
+    def tangent_terms(self, v, method: UMethod | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(K_nl(y0), dK_nl/dy * y0) at V_in, the two terms of K_la in eq 12."""
+        u = self.u_of_voltage(v, method)
+        pos = u > 0
+        us = np.where(pos, u, 1.0)
+        dk_du = complex_step(self.stiffness_of_u, us)
+        dy_du = complex_step(self.suspension_deflection, us)
+        slope = np.where(pos, dk_du / dy_du * self.suspension_deflection(us), 0.0)
+        return self.stiffness_of_u(u), slope
+
+    def tangent_stiffness(self, v, method: UMethod | None = None):
+        """K_la = K_nl(y0) + dK_nl/dy * y0 (eq 12) = dF/dy_a(x_ea)."""
+        k, s = self.tangent_terms(v, method)
+        return k + s
+
+
+@dataclass(frozen=True)
+class SensingArm:
+    """The sensing arm and its suspension (§IV.B)."""
+
+    p: SensingParams
+    arm_length_m: float
+
+    def suspension_stiffness(self, youngs_modulus_Pa: float) -> float:
+        """K_lb = 48 E I_sb / L_sb^3 with I_sb = l_sb e_sb^3 / 12."""
+        p = self.p
+        i_sb = p.suspension_width_m * p.suspension_thickness_m**3 / 12
+        return 48 * youngs_modulus_Pa * i_sb / p.suspension_half_length_m**3
+
+    def tip_stiffness(self, youngs_modulus_Pa: float) -> float:
+        """(x_eb/L)^2 K_lb: the stiffness seen at the sensing-arm tip, from the formulas."""
+        return (self.p.suspension_point_m / self.arm_length_m) ** 2 * self.suspension_stiffness(
+            youngs_modulus_Pa
+        )
+
+
+@dataclass(frozen=True)
+class StateSpace:
+    """A single-input single-output state-space model; ``dt`` is None for continuous time."""
+
+    A: np.ndarray
+    B: np.ndarray  # (n, 1)
+    C: np.ndarray  # (1, n)
+    dt: float | None
+
+    def dc_gain(self) -> float:
+        n = self.A.shape[0]
+        if self.dt is None:
+            return float(-(self.C @ np.linalg.solve(self.A, self.B))[0, 0])
+        return float((self.C @ np.linalg.solve(np.eye(n) - self.A, self.B))[0, 0])
+
+    def modes(self) -> list[tuple[float, float]]:
+        """(natural frequency in Hz, damping ratio) of each complex pair or real pole."""
+        poles = np.linalg.eigvals(self.A)
+        s = np.log(poles.astype(complex)) / self.dt if self.dt else poles.astype(complex)
+        out = []
+        for p in sorted(s, key=lambda z: (abs(z), z.imag)):
+            if p.imag < 0:
+                continue
+            wn = abs(p)
+            out.append((wn / (2 * np.pi), -p.real / wn if wn > 0 else 1.0))
+        return out
+
+    def discretise(self, rate_Hz: float) -> StateSpace:
+        """Zero-order-hold discretisation at ``rate_Hz``."""
+        if self.dt is not None:
+            raise ValueError("already discrete")
+        a, b, c, _, dt = scipy.signal.cont2discrete(
+            (self.A, self.B, self.C, np.zeros((1, 1))), 1.0 / rate_Hz, method="zoh"
+        )
+        return StateSpace(np.asarray(a), np.asarray(b), np.asarray(c), float(dt))
+
+
+def published_model(p: PublishedModel) -> StateSpace:
+    """eq 17: the paper's discrete coupled model (states in the paper's units, force in N)."""
+    A = np.array(p.A, dtype=float)
+    return StateSpace(A, np.array(p.B, dtype=float).reshape(-1, 1),
+                      np.array(p.C, dtype=float).reshape(1, -1), 1.0 / p.sample_rate_Hz)
+
+
+@dataclass(frozen=True)
+class FTG100:
+    """The whole gripper at one operating point: actuator, sensing arm, ball."""
+
+    actuator: Actuator
+    sensing: SensingArm
+    ball: BallParams
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> FTG100:
+        return cls(Actuator(cfg.actuator), SensingArm(cfg.sensing, cfg.actuator.arm_length_m),
+                   cfg.ball)
+
+    def actuator_linearised(self, v0: float) -> StateSpace:
+        """eq 12: the actuation system linearised at V_in0, states (y_a(L), dy_a(L)/dt)."""
+        p = self.actuator.p
+        k_la = float(self.actuator.tangent_stiffness(v0))
+        ma, sa = p.mass_kg, p.damping_N_s_per_m
+        gain = self.actuator.lever * 2 * self.actuator.force_coefficient_N_per_V2 * v0 / ma
+        A = np.array([[0.0, 1.0], [-k_la / ma, -sa / ma]])
+        return StateSpace(A, np.array([[0.0], [gain]]), np.array([[1.0, 0.0]]), None)
+
+    def coupled(self, v0: float) -> StateSpace:
+        """eq 16: actuation and sensing systems coupled by the ball (F_c = k0 (y_a - y_b))."""
+        a = self.actuator
+        p, s = a.p, self.sensing.p
+        k_la = float(a.tangent_stiffness(v0))
+        k_lb = self.sensing.suspension_stiffness(p.youngs_modulus_Pa)
+        k0 = self.ball.stiffness_N_per_m
+        ra = (p.arm_length_m / p.force_point_m) ** 2
+        rb = (p.arm_length_m / s.suspension_point_m) ** 2
+        ma, sa, mb, sb = p.mass_kg, p.damping_N_s_per_m, s.mass_kg, s.damping_N_s_per_m
+        A = np.array([
+            [0.0, 1.0, 0.0, 0.0],
+            [-(k_la + ra * k0) / ma, -sa / ma, ra * k0 / ma, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+            [rb * k0 / mb, 0.0, -(k_lb + rb * k0) / mb, -sb / mb],
+        ])
+        B = np.array([[0.0], [a.lever * 2 * a.force_coefficient_N_per_V2 * v0 / ma], [0.0], [0.0]])
+        C = np.array([[k0, 0.0, -k0, 0.0]])
+        return StateSpace(A, B, C, None)
+
+
+def design_model(cfg: Config) -> tuple[StateSpace, str]:
+    """The discrete model the controller is designed on, and where it comes from."""
+    if cfg.design.model == "published":
+        return published_model(cfg.published_model), "published eq 17 (paper)"
+    plant = FTG100.from_config(cfg)
+    cont = plant.coupled(cfg.design.operating_voltage_V)
+    return cont.discretise(cfg.loop.rate_Hz), (
+        f"physical eq 16 at {cfg.design.operating_voltage_V:g} V, ZOH at {cfg.loop.rate_Hz:g} Hz"
+    )
