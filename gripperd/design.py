@@ -167,7 +167,8 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
     ticks = int(round(0.02 / model.dt))
     t, force, volts = closed_loop_step(model, Kc, Lc, reference_N, ticks)
     figures = step_figures(t, force, 0.0, reference_N, volts)
-    return Design(model=model, model_source=source, operating_voltage_V=cfg.design.operating_voltage_V,
-                  sensitivity_N_per_V=S_n, Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
+    return Design(model=model, model_source=source,
+                  operating_voltage_V=cfg.design.operating_voltage_V, sensitivity_N_per_V=S_n,
+                  Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
                   kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
                   closed_loop=figures, Rv=Rv, Qw=Qw)

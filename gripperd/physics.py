@@ -34,30 +34,41 @@ _GQ = ((4, 2 / 15), (6, -34 / 315), (8, 62 / 945), (10, -5528 / 155925), (12, 10
 UMethod = Literal["solve", "polynomial"]
 
 
-def _series(u: np.ndarray, terms: tuple[tuple[int, float], ...]) -> np.ndarray:
-    """Horner evaluation of sum c u**k over terms whose powers step by 2."""
+def _reduced(u: np.ndarray, terms: tuple[tuple[int, float], ...]) -> np.ndarray:
+    """Horner evaluation of sum c u**(k - k0) over terms whose powers k step by 2."""
     u2 = u * u
-    acc = np.zeros_like(u)
+    acc = np.zeros_like(u2)
     for _, c in reversed(terms):
         acc = acc * u2 + c
-    return acc * u ** terms[0][0]
+    return acc
 
 
-def u_minus_tanh(u: np.ndarray) -> np.ndarray:
-    """``u - tanh(u)`` without cancellation."""
+def _umt_over_u3(u: np.ndarray) -> np.ndarray:
+    """(u - tanh u) / u^3, finite at u = 0 (1/3)."""
     u = np.asarray(u)
     small = np.abs(u) < SERIES_BELOW
     safe = np.where(small, 1.0, u)
-    return np.where(small, _series(u, _UMT), safe - np.tanh(safe))
+    return np.where(small, _reduced(u, _UMT),
+                    (safe - np.tanh(safe)) / safe**3)
 
 
-def q_bracket(u: np.ndarray) -> np.ndarray:
-    """The bracket of eq 3, ``3/2 - tanh(u)^2/2 - 3 tanh(u)/(2u)``, without cancellation."""
+def _q_over_u4(u: np.ndarray) -> np.ndarray:
+    """The bracket of eq 3 divided by u^4, finite at u = 0 (2/15)."""
     u = np.asarray(u)
     small = np.abs(u) < SERIES_BELOW
     safe = np.where(small, 1.0, u)
     t = np.tanh(safe)
-    return np.where(small, _series(u, _GQ), 1.5 - 0.5 * t * t - 1.5 * t / safe)
+    return np.where(small, _reduced(u, _GQ), (1.5 - 0.5 * t * t - 1.5 * t / safe) / safe**4)
+
+
+def u_minus_tanh(u: np.ndarray) -> np.ndarray:
+    """``u - tanh(u)`` without cancellation."""
+    return _umt_over_u3(u) * np.asarray(u) ** 3
+
+
+def q_bracket(u: np.ndarray) -> np.ndarray:
+    """The bracket of eq 3, ``3/2 - tanh(u)^2/2 - 3 tanh(u)/(2u)``, without cancellation."""
+    return _q_over_u4(u) * np.asarray(u) ** 4
 
 
 def complex_step(f, x: np.ndarray, h: float = 1e-30) -> np.ndarray:
@@ -110,20 +121,16 @@ class Actuator:
     def suspension_deflection(self, u):
         """eq 2: y_a(x_ea) in metres."""
         es = self.p.suspension_thickness_m
-        return es * np.sqrt(2 / 3) * u_minus_tanh(u) / np.sqrt(q_bracket(u))
+        return es * np.sqrt(2 / 3) * np.asarray(u) * _umt_over_u3(u) / np.sqrt(_q_over_u4(u))
 
     def suspension_force(self, u):
         """eq 6: the force at the suspension's middle that produces the load parameter u."""
         es = self.p.suspension_thickness_m
-        return self.k16_N_per_m * es * np.sqrt(2 / 3) * np.asarray(u) ** 3 / np.sqrt(q_bracket(u))
+        return self.k16_N_per_m * es * np.sqrt(2 / 3) * np.asarray(u) / np.sqrt(_q_over_u4(u))
 
     def stiffness_of_u(self, u):
         """eq 7: K_nl(u) = F / y_a(x_ea)."""
-        u = np.asarray(u)
-        small = np.abs(u) < 1e-300
-        safe = np.where(small, 1.0, u)
-        k = self.k16_N_per_m * safe**3 / u_minus_tanh(safe)
-        return np.where(small, self.linear_stiffness_N_per_m, k)
+        return self.k16_N_per_m / _umt_over_u3(u)
 
     # --- u(V) -------------------------------------------------------------------------------
     def u_of_voltage(self, v, method: UMethod | None = None) -> np.ndarray:
