@@ -1,0 +1,92 @@
+"""`gripperd`: the daemon's command line (design, simulate, ...).
+
+Exit status 0 on success; otherwise non-zero with a one-line error on stderr.  ``--json`` prints
+one JSON object on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from gripperd import __version__
+from gripperd.config import DEFAULT_CONFIG, ConfigError, load_config
+
+
+class UsageError(Exception):
+    """A bad command-line value; reported in one line."""
+
+
+def _emit(obj: dict, as_json: bool, text: str) -> None:
+    if as_json:
+        json.dump(obj, sys.stdout, allow_nan=True)
+        sys.stdout.write("\n")
+    else:
+        print(text)
+
+
+def cmd_design(args: argparse.Namespace) -> int:
+    from gripperd.design import design
+    from gripperd.report import design_report, format_design
+
+    cfg = load_config(args.config)
+    report = design_report(cfg, design(cfg))
+    _emit(report, args.json, format_design(report))
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from gripperd.scenarios import SCENARIOS, run_scenario
+
+    if args.scenario not in SCENARIOS:
+        raise UsageError(f"unknown scenario {args.scenario!r}; choose from {', '.join(SCENARIOS)}")
+    cfg = load_config(args.config)
+    result = run_scenario(args.scenario, cfg, seed=args.seed, plot=args.plot)
+    _emit(result.summary, args.json, result.text)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gripperd", description="LQG force control of the FT-G100 microgripper bench.")
+    parser.add_argument("--version", action="version", version=f"gripperd {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def add(name: str, func: Callable[[argparse.Namespace], int], help_: str
+            ) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
+                       help=f"configuration file (default: {DEFAULT_CONFIG.name})")
+        p.set_defaults(func=func)
+        return p
+
+    p = add("design", cmd_design, "model, gains and closed-loop figures of the LQG design")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+    p = add("simulate", cmd_simulate,
+            "run a scenario through the loop engine, lockstep with the simulated rig")
+    p.add_argument("scenario", help="step | noise | static")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: config sim.seed)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
+                   help="write the figure to this PNG file")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, UsageError) as exc:
+        print(f"gripperd: error: {'; '.join(str(exc).splitlines())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("gripperd: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
