@@ -119,6 +119,9 @@ class DesignParams(_Frozen):
     kalman: Literal["dare", "paper"] = "dare"
     paper_kalman_gain: tuple[Finite, ...]
     transport_delay_samples: Annotated[int, Field(ge=0, le=8)] = 0
+    # "quadratic": command V = sqrt(V0^2 + 2 V0 u), so the electrostatic force (eq 1, ~V^2) is
+    # exactly linear in the controller's u; "none": V = V0 + u, the paper's small-signal form.
+    input_linearisation: Literal["quadratic", "none"] = "quadratic"
 
 
 class LimitParams(_Frozen):
@@ -128,7 +131,7 @@ class LimitParams(_Frozen):
     slew_V_per_s: Positive
     force_max_N: Annotated[float, Field(gt=0.0, le=120e-6, allow_inf_nan=False)]
     approach_slew_V_per_s: Positive
-    force_ramp_N_per_s: Positive
+    force_ramp_N_per_s: NonNegative  # 0: the reference steps (the paper's experiment)
 
 
 class ReadoutParams(_Frozen):
@@ -175,6 +178,8 @@ class LoopParams(_Frozen):
     rate_Hz: Positive
     clock: Literal["sim", "host", "device"] = "sim"
     tare_s: Positive
+    settle_s: Positive  # hold at V_in0 after the approach, averaging the contact force F0
+    late_ticks_fault: Annotated[int, Field(gt=0)]  # this many consecutive late ticks -> FAULT
     telemetry_block: Annotated[int, Field(gt=0, le=65536)] = 200
 
 

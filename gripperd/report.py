@@ -56,7 +56,8 @@ def design_report(cfg: Config, d: Design) -> dict[str, Any]:
             "tip_displacement_solve_m": float(act.tip_displacement(v0, "solve")),
             "tip_displacement_polynomial_m": float(act.tip_displacement(v0, "polynomial")),
             "flexure_stiffness_N_per_m": act.flexure_stiffness_N_per_m,
-            "sensing_tip_stiffness_N_per_m": g.sensing.tip_stiffness(cfg.actuator.youngs_modulus_Pa),
+            "sensing_tip_stiffness_N_per_m":
+                g.sensing.tip_stiffness(cfg.actuator.youngs_modulus_Pa),
             "sensing_tip_stiffness_measured_N_per_m": cfg.sensing.measured_tip_stiffness_N_per_m,
         },
     }

@@ -1,0 +1,117 @@
+"""The loop engine: one tick, always in the same order, against whatever rig it is given.
+
+    wait (clock) -> read Vout -> supervisor.tick (estimate, supervise, control, safety, predict)
+    -> write voltage -> telemetry row (-> block hand-off)
+
+The engine does not know whether the rig is simulated; the ``sim`` clock simply makes ``wait``
+advance the plant.  A driver error anywhere in a tick puts the supervisor in FAULT (0 V, amplifier
+disabled).  ``run`` is the hot loop: locals bound once, scalar floats only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+
+import numpy as np
+
+from drivers.hal import DriverError, Rig
+from gripperd.compensator import LqgCompensator
+from gripperd.config import Config
+from gripperd.design import Design, design
+from gripperd.safety import Fault
+from gripperd.supervisor import Supervisor
+from gripperd.telemetry import TelemetryBuffer
+
+
+class LoopEngine:
+    """Runs the supervisor against a rig, tick by tick."""
+
+    def __init__(self, cfg: Config, rig: Rig, d: Design | None = None,
+                 sink: Callable[[np.ndarray], None] | None = None):
+        self.cfg = cfg
+        self.rig = rig
+        self.design = d if d is not None else design(cfg)
+        self.comp = LqgCompensator(self.design)
+        self.sup = Supervisor(cfg, self.comp, rig.amplifier)
+        self.telemetry = TelemetryBuffer(cfg.loop.telemetry_block, self.comp.n, sink)
+        self.period_s = 1.0 / cfg.loop.rate_Hz
+        self.k_ifm = cfg.sensing.measured_tip_stiffness_N_per_m
+        self.ticks = 0
+        self.late_ticks = 0
+        self.consecutive_late = 0
+        self.driver_errors = 0
+
+    def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
+            check_every: int = 1) -> int:
+        """Run up to ``max_ticks`` ticks, or until ``until()`` is true (checked every
+        ``check_every`` ticks).  Returns the number of ticks run."""
+        rig, sup, tel = self.rig, self.sup, self.telemetry
+        wait, lateness = rig.clock.wait, rig.clock.lateness_s
+        read, write = rig.readout.read_vout, rig.amplifier.write_voltage
+        ifm = rig.interferometer.read_displacement
+        tick = sup.tick
+        buf, width, rows = tel.buf, tel.width, tel.rows
+        s, n = self.comp.s, self.comp.n
+        k_ifm, period = self.k_ifm, self.period_s
+        late_limit = period
+        late_fault = self.cfg.loop.late_ticks_fault
+        done = 0
+        while done < max_ticks:
+            done += 1
+            try:
+                k = wait()
+                vout = read()
+                v = tick(vout)
+                write(v)
+                f_ifm = k_ifm * ifm()
+            except DriverError:
+                self.driver_errors += 1
+                sup.fail(Fault.DRIVER)
+                with contextlib.suppress(DriverError):
+                    write(0.0)
+                k, vout, v, f_ifm = self.ticks, float("nan"), 0.0, float("nan")
+            if lateness() > late_limit:
+                self.late_ticks += 1
+                self.consecutive_late += 1
+                if self.consecutive_late >= late_fault:
+                    sup.fail(Fault.LATE_TICKS)
+            else:
+                self.consecutive_late = 0
+            self.ticks += 1
+            base = tel.fill * width
+            buf[base] = k
+            buf[base + 1] = k * period
+            buf[base + 2] = sup.state
+            buf[base + 3] = vout
+            buf[base + 4] = sup.force_meas
+            buf[base + 5] = sup.force_est
+            buf[base + 6] = f_ifm
+            buf[base + 7] = sup.reference
+            buf[base + 8] = v
+            base += 9
+            for i in range(n):
+                buf[base + i] = s[i]
+            tel.fill += 1
+            if tel.fill == rows:
+                tel.emit()
+            if until is not None and done % check_every == 0 and until():
+                break
+        return done
+
+    def flush(self) -> None:
+        """Hand over the partly filled telemetry block."""
+        self.telemetry.emit()
+
+
+class Recorder:
+    """A telemetry sink that keeps every block (simulations, tests)."""
+
+    def __init__(self) -> None:
+        self.blocks: list[np.ndarray] = []
+
+    def __call__(self, block: np.ndarray) -> None:
+        self.blocks.append(block)
+
+    def samples(self) -> np.ndarray:
+        return np.concatenate(self.blocks) if self.blocks else np.zeros(0)

@@ -1,0 +1,304 @@
+"""The supervisor: the gripper's states, the commands that move between them, and the per-tick
+decision of what voltage to command (estimate, supervise, control, safety, predict).
+
+States: IDLE (0 V, amplifier off) -> TARE (average Vout, jaws open) -> APPROACH (ramp to V_in0,
+then hold and average the contact force F0) -> GRIP (LQG force tracking, bumpless entry) ->
+RELEASE (ramp to 0 V) -> IDLE.  ESTOP and FAULT from anywhere: 0 V at once and the amplifier
+disabled, left only by ``reset``.
+
+Commands are called by the loop thread between ticks; a bad one raises ``CommandError`` and
+changes nothing.  ``tick`` is the hot path: scalar floats, no allocation beyond them, no logging
+(events go to a bounded ring that is rendered outside the tick).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+
+from gripperd.compensator import LqgCompensator
+from gripperd.config import Config
+from gripperd.safety import Fault, SafetyChain
+
+
+class State(enum.IntEnum):
+    IDLE = 0
+    TARE = 1
+    APPROACH = 2
+    GRIP = 3
+    RELEASE = 4
+    ESTOP = 5
+    FAULT = 6
+
+
+class CommandError(Exception):
+    """A command that cannot be carried out now; ``code`` is machine-readable."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+_IDLE, _TARE, _APPROACH, _GRIP, _RELEASE, _ESTOP, _FAULT = (int(s) for s in State)
+
+
+class Supervisor:
+    """State machine plus the per-tick control law and safety chain."""
+
+    def __init__(self, cfg: Config, compensator: LqgCompensator, amplifier):
+        self.cfg = cfg
+        self.comp = compensator
+        self.amp = amplifier
+        self.safety = SafetyChain.from_config(cfg)
+        dt = 1.0 / cfg.loop.rate_Hz
+        self.dt = dt
+        self.v0 = cfg.design.operating_voltage_V
+        self.quadratic = cfg.design.input_linearisation == "quadratic"
+        self.s_n = cfg.sensing.sensitivity_N_per_V
+        self.f_max = cfg.limits.force_max_N
+        rms = math.sqrt(cfg.noise.measurement_variance_V2) * self.s_n
+        worst = cfg.noise.worst_case_peak_to_peak_N / cfg.noise.peak_to_peak_per_rms
+        # the raw measurement may exceed F_max by noise alone; trip on it only well beyond that
+        self.f_max_raw = self.f_max + 10.0 * max(rms, worst)
+        margin = cfg.readout.saturation_margin_V
+        self.vout_lo = cfg.readout.adc_min_V + margin
+        self.vout_hi = cfg.readout.adc_max_V - margin
+        self.approach_step = cfg.limits.approach_slew_V_per_s * dt
+        self.ramp_step = cfg.limits.force_ramp_N_per_s * dt
+        self.tare_ticks = max(1, round(cfg.loop.tare_s / dt))
+        self.settle_ticks = max(1, round(cfg.loop.settle_s / dt))
+        n = compensator.n
+        self._n = n
+        self._s = compensator.s
+        # mutable state, all scalars
+        self.state = _IDLE
+        self.fault = Fault.NONE
+        self.tare_V = cfg.readout.offset_V
+        self.tared = False
+        self.f0 = 0.0  # contact force at V_in0 (operating point of the design model)
+        self.target = 0.0
+        self.reference = 0.0
+        self.v_cmd = 0.0
+        self.force_meas = 0.0
+        self.force_est = math.nan
+        self._acc = 0.0
+        self._count = 0
+        self._grip_after = False
+        self.approach_target = self.v0
+        self.open_loop = False
+        self.hold_dv = 0.0
+        self.tick_index = 0
+        self.events: deque[tuple[int, str, str]] = deque(maxlen=4096)
+
+    # ------------------------------------------------------------------ commands
+    def _check_force(self, force_N: float) -> float:
+        if not isinstance(force_N, (int, float)) or not math.isfinite(force_N):
+            raise CommandError("bad_value", "force must be a finite number of newtons")
+        if not 0.0 < force_N <= self.f_max:
+            raise CommandError("out_of_range",
+                               f"force {force_N:.3g} N outside (0, {self.f_max:.3g}] N")
+        return float(force_N)
+
+    def _to(self, state: int, why: str) -> None:
+        self.events.append((self.tick_index, State(state).name, why))
+        if state != _GRIP:
+            self.reference = 0.0
+            self.force_est = math.nan
+        self.state = state
+
+    def _blocked(self) -> None:
+        if self.state in (_ESTOP, _FAULT):
+            raise CommandError("latched", f"{State(self.state).name} is latched: reset first")
+
+    def cmd_tare(self) -> None:
+        self._blocked()
+        if self.state != _IDLE:
+            raise CommandError("bad_state", "tare only in IDLE (jaws open, 0 V)")
+        self._start_tare(grip_after=False)
+
+    def _start_tare(self, grip_after: bool) -> None:
+        self._acc, self._count, self._grip_after = 0.0, 0, grip_after
+        self._to(_TARE, "tare")
+
+    def cmd_grip(self, force_N: float) -> None:
+        """Close on the object and hold ``force_N`` (tares first if never tared)."""
+        self._blocked()
+        force = self._check_force(force_N)
+        st = self.state
+        self.target = force
+        self.approach_target = self.v0
+        if st == _GRIP:
+            self.open_loop = False
+            return
+        if st == _TARE or (st == _APPROACH and self._grip_after):
+            self._grip_after = True
+            return
+        if st == _IDLE and not self.tared:
+            self._start_tare(grip_after=True)
+            return
+        self._start_approach(grip_after=True)
+
+    def cmd_move(self, volts: float) -> None:
+        """Ramp the actuator to ``volts`` and hold it there, open loop (no grip)."""
+        self._blocked()
+        if not isinstance(volts, (int, float)) or not math.isfinite(volts):
+            raise CommandError("bad_value", "voltage must be a finite number of volts")
+        if not 0.0 <= volts <= self.safety.v_max:
+            raise CommandError("out_of_range",
+                               f"voltage {volts:.4g} V outside [0, {self.safety.v_max:g}] V")
+        if self.state not in (_IDLE, _APPROACH, _RELEASE):
+            raise CommandError("bad_state", "move only from IDLE, APPROACH or RELEASE")
+        self.approach_target = float(volts)
+        self._start_approach(grip_after=False)
+
+    def cmd_hold_voltage(self, dv_V: float) -> None:
+        """While gripping: hold V_in0 + dv open loop, the estimator still running."""
+        self._blocked()
+        if not isinstance(dv_V, (int, float)) or not math.isfinite(dv_V):
+            raise CommandError("bad_value", "voltage step must be a finite number of volts")
+        if self.state != _GRIP:
+            raise CommandError("bad_state", "hold_voltage only while gripping")
+        bound = 2.0 * self.cfg.design.voltage_bound_V
+        if abs(dv_V) > bound:
+            raise CommandError("out_of_range", f"|dV| {abs(dv_V):.3g} V above {bound:g} V")
+        self.hold_dv = float(dv_V)
+        self.open_loop = True
+
+    def cmd_setpoint(self, force_N: float) -> None:
+        """Change the force reference while gripping (or approaching to grip)."""
+        self._blocked()
+        force = self._check_force(force_N)
+        if not (self.state == _GRIP or self._grip_after):
+            raise CommandError("bad_state", "setpoint only while gripping; use grip")
+        self.target = force
+        self.open_loop = False
+
+    def cmd_release(self) -> None:
+        self._blocked()
+        if self.state in (_IDLE, _RELEASE):
+            return
+        if self.state == _TARE:
+            self._grip_after = False
+            return
+        self._to(_RELEASE, "release")
+
+    def cmd_estop(self) -> None:
+        self._latch(_ESTOP, Fault.NONE, "estop")
+
+    def fail(self, fault: Fault) -> None:
+        """Enter FAULT from anywhere (driver error, late ticks, ...)."""
+        if self.state != _FAULT:
+            self._latch(_FAULT, fault, fault.name)
+
+    def cmd_reset(self) -> None:
+        if self.state not in (_ESTOP, _FAULT):
+            raise CommandError("bad_state", "nothing to reset (not in ESTOP or FAULT)")
+        self.fault = Fault.NONE
+        self._to(_IDLE, "reset")
+
+    def _latch(self, state: int, fault: Fault, why: str) -> None:
+        self.v_cmd = 0.0
+        self.amp.write_voltage(0.0)
+        self.amp.disable()
+        self.fault = fault
+        self._grip_after = False
+        self._to(state, why)
+
+    def _start_approach(self, grip_after: bool) -> None:
+        self.amp.enable()
+        self._count, self._acc, self._grip_after = 0, 0.0, grip_after
+        self._to(_APPROACH, "approach" if grip_after else "move")
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self, vout: float) -> float:
+        """One tick: given Vout, the voltage to command for the next interval."""
+        self.tick_index += 1
+        if not (self.vout_lo < vout < self.vout_hi):
+            if self.state not in (_ESTOP, _FAULT):
+                self._latch(_FAULT, Fault.NONFINITE if vout != vout else Fault.SENSOR_SATURATED,
+                            "sensor")
+            return 0.0
+        fmeas = (vout - self.tare_V) * self.s_n
+        self.force_meas = fmeas
+        st = self.state
+        if st == _GRIP:
+            ref = self.reference
+            tgt = self.target
+            step = self.ramp_step
+            if step == 0.0 or abs(tgt - ref) <= step:
+                ref = tgt
+            else:
+                ref = ref + step if tgt > ref else ref - step
+            self.reference = ref
+            f0 = self.f0
+            u = self.comp.update((fmeas - f0) / self.s_n, ref - f0)
+            fest = self._s[self._n] + f0
+            self.force_est = fest
+            v0 = self.v0
+            if self.open_loop:
+                v = v0 + self.hold_dv
+            elif self.quadratic:
+                r2 = v0 * v0 + 2.0 * v0 * u  # nan stays nan: caught below
+                v = math.sqrt(r2) if r2 > 0.0 else (r2 if r2 != r2 else 0.0)
+            else:
+                v = v0 + u
+            v = self.safety.apply(v, self.v_cmd)
+            if v != v:
+                self._latch(_FAULT, Fault.NONFINITE, "control")
+                return 0.0
+            # the estimator is fed the input actually applied, in the model's coordinates
+            self.comp.predict((v * v - v0 * v0) / (2.0 * v0) if self.quadratic else v - v0)
+            if fest > self.f_max or fmeas > self.f_max_raw:
+                self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
+                return 0.0
+            self.v_cmd = v
+            return v
+        if st == _APPROACH:
+            v = self.v_cmd
+            goal = self.approach_target
+            if v < goal:
+                v = min(goal, v + self.approach_step)
+            elif v > goal:
+                v = max(goal, v - self.approach_step)
+            elif self._grip_after:
+                self._acc += fmeas
+                self._count += 1
+                if self._count >= self.settle_ticks:
+                    self._enter_grip(self._acc / self._count)
+            if fmeas > self.f_max_raw:
+                self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
+                return 0.0
+            self.v_cmd = v
+            return v
+        if st == _RELEASE:
+            v = max(0.0, self.v_cmd - self.approach_step)
+            self.v_cmd = v
+            if v == 0.0:
+                self.amp.disable()
+                self._to(_IDLE, "released")
+            return v
+        if st == _TARE:
+            self._acc += vout
+            self._count += 1
+            if self._count >= self.tare_ticks:
+                self.tare_V = self._acc / self._count
+                self.tared = True
+                if self._grip_after:
+                    self._start_approach(grip_after=True)
+                else:
+                    self._to(_IDLE, "tared")
+            self.v_cmd = 0.0
+            return 0.0
+        self.v_cmd = 0.0
+        return 0.0
+
+    def _enter_grip(self, f0: float) -> None:
+        """Bumpless: estimator at the steady state of V = V_in0, reference from F0."""
+        self.f0 = f0
+        self.reference = f0
+        self.comp.reset(self.v_cmd - self.v0)
+        self.force_est = f0
+        self._grip_after = False
+        self.open_loop = False
+        self._to(_GRIP, "grip")

@@ -1,0 +1,54 @@
+"""Telemetry samples: one row per tick, float64 columns, in preallocated blocks.
+
+The loop writes scalars into a flat ``array('d')`` (no allocation per tick); a finished block is
+handed to a sink as a numpy structured array with the dtype below (little-endian float64
+throughout, ``seq`` an exact integer in float64), so any client can read it.
+"""
+
+from __future__ import annotations
+
+from array import array
+from collections.abc import Callable
+
+import numpy as np
+
+BASE_FIELDS = (
+    ("seq", "tick index since start (exact integer)"),
+    ("t_s", "loop time, s"),
+    ("state", "supervisor state code (IDLE=0 TARE=1 APPROACH=2 GRIP=3 RELEASE=4 ESTOP=5 FAULT=6)"),
+    ("vout_V", "MS3110 output as sampled"),
+    ("force_meas_N", "(Vout - tare) S_n"),
+    ("force_est_N", "Kalman estimate C x + F0 (nan outside GRIP)"),
+    ("force_ifm_N", "interferometer force: sensing tip stiffness x deflection (nan if absent)"),
+    ("reference_N", "force reference"),
+    ("voltage_cmd_V", "voltage commanded to the actuator"),
+)
+
+
+def field_names(n_states: int) -> tuple[str, ...]:
+    return tuple(name for name, _ in BASE_FIELDS) + tuple(f"x{i}" for i in range(n_states))
+
+
+def block_dtype(n_states: int) -> np.dtype:
+    return np.dtype([(name, "<f8") for name in field_names(n_states)])
+
+
+class TelemetryBuffer:
+    """A preallocated block of ``rows`` samples; ``emit`` hands it over when full."""
+
+    def __init__(self, rows: int, n_states: int, sink: Callable[[np.ndarray], None] | None):
+        self.rows = rows
+        self.width = len(field_names(n_states))
+        self.dtype = block_dtype(n_states)
+        self.buf = array("d", bytes(8 * rows * self.width))
+        self.fill = 0
+        self.sink = sink
+        self.blocks = 0
+
+    def emit(self) -> None:
+        """Hand the filled part over (a copy) and start a new block."""
+        if self.fill and self.sink is not None:
+            raw = np.frombuffer(self.buf, dtype=self.dtype, count=self.fill).copy()
+            self.sink(raw)
+        self.blocks += 1
+        self.fill = 0
