@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "sim.toml"
@@ -183,6 +183,27 @@ class LoopParams(_Frozen):
     telemetry_block: Annotated[int, Field(gt=0, le=65536)] = 200
 
 
+class ApiParams(_Frozen):
+    """The ZeroMQ interface (docs/protocol.md)."""
+
+    command_endpoint: str | None = None  # None: ipc:// in the runtime directory
+    telemetry_endpoint: str | None = None
+    status_rate_Hz: Annotated[float, Field(ge=5.0, le=100.0)] = 10.0
+    poll_every_ticks: Annotated[int, Field(ge=1, le=200)] = 20
+    max_commands_per_poll: Annotated[int, Field(ge=1, le=100)] = 4
+    telemetry_hwm: Annotated[int, Field(ge=10)] = 2000
+    ipc_mode: Annotated[int, Field(ge=0, le=0o777)] = 0o660
+
+    @field_validator("command_endpoint", "telemetry_endpoint")
+    @classmethod
+    def _endpoint(cls, v: str | None) -> str | None:
+        if v is None:
+            return v
+        if not v.startswith(("ipc://", "tcp://")):
+            raise ValueError("endpoint must be ipc://PATH or tcp://HOST:PORT")
+        return v
+
+
 class Config(_Frozen):
     """The whole configuration of one rig."""
 
@@ -197,6 +218,7 @@ class Config(_Frozen):
     amplifier: AmplifierParams
     sim: SimParams
     loop: LoopParams
+    api: ApiParams = ApiParams()
     source_text: str = Field(default="", exclude=True, repr=False)
 
     @model_validator(mode="after")
