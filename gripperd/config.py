@@ -119,9 +119,9 @@ class DesignParams(_Frozen):
     kalman: Literal["dare", "paper"] = "dare"
     paper_kalman_gain: tuple[Finite, ...]
     transport_delay_samples: Annotated[int, Field(ge=0, le=8)] = 0
-    # "quadratic": command V = sqrt(V0^2 + 2 V0 u), so the electrostatic force (eq 1, ~V^2) is
-    # exactly linear in the controller's u; "none": V = V0 + u, the paper's small-signal form.
-    input_linearisation: Literal["quadratic", "none"] = "quadratic"
+    # How the model input u becomes a voltage (gripperd/actuation.py): "static" inverts the
+    # nonlinear static contact model, "quadratic" only eq 1, "none" is V = V0 + u (the paper's).
+    input_linearisation: Literal["static", "quadratic", "none"] = "static"
 
 
 class LimitParams(_Frozen):

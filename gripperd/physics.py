@@ -195,6 +195,73 @@ class Actuator:
         return k + s
 
 
+STATIC_CURVE_POINTS = 100_001
+"""Points of the dense static curves (free actuator, contact) built from the model."""
+POLY_JOIN_RATIO = 1.2
+"""eq 9's static curve is used from where its tangent stiffness is below 1.2 x its secant one."""
+
+
+def series_stiffness(k1: float, k2: float) -> float:
+    """Two springs in series."""
+    return k1 * k2 / (k1 + k2)
+
+
+def free_static_curve(act: Actuator, y_max: float, method: UMethod | None = None,
+                      linear: bool = False, v_max: float = 200.0,
+                      points: int = STATIC_CURVE_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """Dense monotone samples (y, g) of the free actuator's static curve, up to tip y_max.
+
+    g(y) = lever F_elec(V) at the equilibrium tip displacement y, i.e. the suspension's
+    restoring force referred to the tip (eq 12 convention).  ``linear``: K_l y.  With the
+    polynomial eq 9, the static pairs (y(V), lever F_elec(V)) where they make a spring; below
+    the join the secant line to the origin (eq 9's tip curve dips between 0 and ~3.4 V and its
+    stiffness is unbounded at the dip's bottom); above the last point the end slope.
+    """
+    method = method or act.p.u_of_v
+    lever = act.lever
+    if linear:
+        y = np.linspace(0.0, y_max, 3)
+        return y, act.linear_stiffness_N_per_m * y
+    if method == "solve":
+        u_top = 1.0
+        while lever * float(act.suspension_deflection(u_top)) < y_max:
+            u_top *= 1.5
+        u = np.linspace(0.0, u_top, points)
+        return lever * act.suspension_deflection(u), lever * act.suspension_force(u)
+    v = np.linspace(0.0, v_max, points)
+    y = np.asarray(act.tip_displacement(v, "polynomial"), dtype=float)
+    g = lever * act.electrostatic_force(v)
+    start = int(np.argmin(y))
+    y, g = y[start:], g[start:]
+    keep = np.concatenate([[True], np.diff(y) > 0])
+    y, g = y[keep], g[keep]
+    tangent = np.gradient(g, y)
+    sane = np.nonzero((tangent <= POLY_JOIN_RATIO * g / np.maximum(y, 1e-300)) & (g > 0))[0]
+    join = int(sane[0]) if len(sane) else 0
+    y, g = np.concatenate([[0.0], y[join:]]), np.concatenate([[0.0], g[join:]])
+    if y[-1] < y_max:
+        slope = (g[-1] - g[-2]) / (y[-1] - y[-2])
+        y, g = np.append(y, y_max), np.append(g, g[-1] + slope * (y_max - y[-1]))
+    return y, g
+
+
+def contact_static_curve(act: Actuator, y: np.ndarray, g: np.ndarray, gap_m: float,
+                         k_series: float) -> tuple[np.ndarray, np.ndarray]:
+    """(V, F_c) of quasi-static gripping along a free static curve (y, g).
+
+    Moment balance about the flexure, F_elec x_ea = F_s x_ea + F_c L, in tip terms:
+    lever c V^2 = g(y) + lever^2 k_s (y - gap), F_c = k_s (y - gap), for y >= gap; k_s is the
+    ball and the sensing arm in series.  Parametric in y, so exact on the curve's samples.
+    """
+    lever, c = act.lever, act.force_coefficient_N_per_V2
+    g_gap = float(np.interp(gap_m, y, g))
+    beyond = y > gap_m
+    yc = np.concatenate([[gap_m], y[beyond]])
+    gc = np.concatenate([[g_gap], g[beyond]])
+    volts = np.sqrt((gc + lever**2 * k_series * (yc - gap_m)) / (lever * c))
+    return volts, k_series * (yc - gap_m)
+
+
 @dataclass(frozen=True)
 class SensingArm:
     """The sensing arm and its suspension (§IV.B)."""

@@ -20,13 +20,18 @@ from typing import Any
 import numpy as np
 
 from drivers.sim import SimRig
+from gripperd.actuation import InputMap
 from gripperd.config import Config
+from gripperd.design import Design, estimator_covariances
 from gripperd.engine import LoopEngine, Recorder
 from gripperd.metrics import noise_reduction, step_figures
 from gripperd.physics import Actuator
 from gripperd.supervisor import State
 
 GRIP_FORCE_N = 10e-6
+HOLD_S = 0.5
+"""How long the step scenario holds the grip: the steady window (after 30 ms) must hold enough
+independent estimation errors (correlation time ~5 ms) for a std good to a few per cent."""
 
 
 @dataclass
@@ -80,12 +85,12 @@ def scenario_step(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioR
     b.run_until(lambda: sup.state == State.IDLE and sup.tared, 1.0, "tare")
     sup.cmd_grip(GRIP_FORCE_N)
     b.run_until(lambda: sup.state == State.GRIP, 1.0, "GRIP")
-    b.run(b.seconds(0.15))
+    b.run(b.seconds(HOLD_S))
     sup.cmd_release()
     b.run_until(lambda: sup.state == State.IDLE, 1.0, "release")
     b.run(b.seconds(0.005))
     data = b.samples()
-    summary = step_summary(cfg, b.engine.design.estimate_error_std_N, data)
+    summary = step_summary(cfg, b.engine.design, b.engine.sup.input_map, data)
     summary.update(seed=b.rig.seed, noise_profile=b.rig.noise_profile)
     text = format_step(summary)
     if plot is not None:
@@ -109,8 +114,20 @@ def _finish(b: Bench, summary: dict[str, Any], text: str, data: np.ndarray) -> S
     return ScenarioResult(summary, text, data)
 
 
-def step_summary(cfg: Config, kalman_optimum_std_N: float, data: np.ndarray) -> dict[str, Any]:
+def expected_std_at(d: Design, imap: InputMap, volts: float) -> float:
+    """The running filter's predicted estimate-error std when the plant sits at ``volts``.
+
+    The input noise is a voltage noise; in the model's input coordinate it is worth
+    du/dV = imap.slope(V) times more (the electrostatic force grows ~V), so the process noise
+    at the grip voltage is larger than at V_in0, where the design's optimum is computed.
+    """
+    _, post = estimator_covariances(d.model.A, d.Cy, d.M, d.Qw * imap.slope(volts) ** 2, d.Rv)
+    return float(np.sqrt((d.model.C @ post @ d.model.C.T).item()))
+
+
+def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> dict[str, Any]:
     """SPEC's closed-loop table, measured on a recording of one grip."""
+    kalman_optimum_std_N = d.estimate_error_std_N
     grip = np.flatnonzero(data["state"] == State.GRIP)
     if grip.size == 0:
         raise RuntimeError("the recording has no GRIP phase")
@@ -125,7 +142,10 @@ def step_summary(cfg: Config, kalman_optimum_std_N: float, data: np.ndarray) -> 
     est_err = steady["force_est_N"] - steady["force_ifm_N"]
     meas_err = steady["force_meas_N"] - steady["force_ifm_N"]
     reduction = noise_reduction(est_err, meas_err)
-    optimum = 1.0 - kalman_optimum_std_N / float(np.std(meas_err))
+    meas_std = float(np.std(meas_err))
+    optimum = 1.0 - kalman_optimum_std_N / meas_std
+    v_grip = float(np.mean(steady["voltage_cmd_V"]))
+    at_grip = expected_std_at(d, imap, v_grip)
     return {
         "reference_N": target,
         "contact_force_N": f0,
@@ -138,6 +158,9 @@ def step_summary(cfg: Config, kalman_optimum_std_N: float, data: np.ndarray) -> 
         "kalman_optimum_std_N": kalman_optimum_std_N,
         "noise_reduction_pct": 100.0 * reduction,
         "noise_reduction_optimum_pct": 100.0 * optimum,
+        "grip_voltage_V": v_grip,
+        "expected_std_at_grip_N": at_grip,
+        "noise_reduction_expected_at_grip_pct": 100.0 * (1.0 - at_grip / meas_std),
         "steady_window_s": float(t[-1] - 0.03),
     }
 
@@ -158,7 +181,9 @@ def format_step(s: dict[str, Any]) -> str:
         row("est. std err", f"{s['estimate_error_std_N'] * 1e6:.4f} uN",
             f"Kalman optimum {s['kalman_optimum_std_N'] * 1e6:.4f} uN"),
         row("noise reduct.", f"{s['noise_reduction_pct']:.1f} %",
-            f"bound >= 90 %, optimum {s['noise_reduction_optimum_pct']:.1f} %"),
+            f"bound >= 90 %, optimum {s['noise_reduction_optimum_pct']:.1f} % at V_in0,"
+            f" {s['noise_reduction_expected_at_grip_pct']:.1f} % expected at"
+            f" {s['grip_voltage_V']:.1f} V"),
     ])
 
 
@@ -229,8 +254,12 @@ def scenario_static(cfg: Config, seed: int | None, plot: Path | None) -> Scenari
     for i, v in enumerate(volts):
         sup.cmd_move(float(v))
         b.run_until(lambda v=v: sup.v_cmd == v, 1.0, f"{v:.1f} V")
-        b.run(b.seconds(0.02))  # settle
-        measured[i] = float(np.mean([read() for _ in range(100)]))
+        b.run(b.seconds(0.06))  # settle: > 20 time constants of the free mode (2.8 ms)
+        samples = []
+        for _ in range(100):  # one interferometer sample per tick
+            b.run(1)
+            samples.append(read())
+        measured[i] = float(np.mean(samples))
     sup.cmd_release()
     b.run_until(lambda: sup.state == State.IDLE, 1.0, "release")
     model = act.tip_displacement(volts)

@@ -17,6 +17,7 @@ import enum
 import math
 from collections import deque
 
+from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator
 from gripperd.config import Config
 from gripperd.safety import Fault, SafetyChain
@@ -54,7 +55,7 @@ class Supervisor:
         dt = 1.0 / cfg.loop.rate_Hz
         self.dt = dt
         self.v0 = cfg.design.operating_voltage_V
-        self.quadratic = cfg.design.input_linearisation == "quadratic"
+        self.input_map = InputMap(cfg)
         self.s_n = cfg.sensing.sensitivity_N_per_V
         self.f_max = cfg.limits.force_max_N
         rms = math.sqrt(cfg.noise.measurement_variance_V2) * self.s_n
@@ -235,20 +236,14 @@ class Supervisor:
             u = self.comp.update((fmeas - f0) / self.s_n, ref - f0)
             fest = self._s[self._n] + f0
             self.force_est = fest
-            v0 = self.v0
-            if self.open_loop:
-                v = v0 + self.hold_dv
-            elif self.quadratic:
-                r2 = v0 * v0 + 2.0 * v0 * u  # nan stays nan: caught below
-                v = math.sqrt(r2) if r2 > 0.0 else (r2 if r2 != r2 else 0.0)
-            else:
-                v = v0 + u
+            imap = self.input_map
+            v = self.v0 + self.hold_dv if self.open_loop else imap.voltage(u)
             v = self.safety.apply(v, self.v_cmd)
             if v != v:
                 self._latch(_FAULT, Fault.NONFINITE, "control")
                 return 0.0
             # the estimator is fed the input actually applied, in the model's coordinates
-            self.comp.predict((v * v - v0 * v0) / (2.0 * v0) if self.quadratic else v - v0)
+            self.comp.predict(imap.equivalent(v))
             if fest > self.f_max or fmeas > self.f_max_raw:
                 self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
                 return 0.0
