@@ -49,8 +49,8 @@ plant away from the design model.  In contact the tip is reported at ``gap + F /
 state is set to zero, the force at the touch (the arm's velocity is lost: an inelastic touch),
 and the force then rises with eq 17's dynamics towards phi(V).  Contact -> free when the
 contact force C17 x has fallen to <= 0 while phi(V) == 0 (voltage below the contact voltage):
-y = gap, dy/dt = 0, free dynamics from there.  While phi(V) > 0 the force is eq 17's linear response and may dip below 0 in a
-violent downward transient; it is reported as it is.
+y = gap, dy/dt = 0, free dynamics from there.  While phi(V) > 0 the force is eq 17's linear
+response and may dip below 0 in a violent downward transient; it is reported as it is.
 
 Amplifier: clamp to [0, min(V_max, gain * input_max)] (NaN -> 0), 16-bit DAC on the amplifier
 input, slew limit per sample (the output keeps slewing towards the last command in ticks without a
