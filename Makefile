@@ -17,7 +17,7 @@ demo: $(STAMP)
 	$(BIN)/gripperd simulate step --plot demo-step.png
 
 lint: $(STAMP)
-	$(BIN)/ruff check gripperd drivers tests bench
+	$(BIN)/ruff check .
 
 test: $(STAMP) lint
 	$(BIN)/python -m pytest
