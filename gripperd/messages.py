@@ -46,6 +46,12 @@ class StatsRequest(_Request):
     cmd: Literal["stats"]
 
 
+class DescribeRequest(_Request):
+    """The daemon's configuration (TOML text), design gains, telemetry columns, version."""
+
+    cmd: Literal["describe"]
+
+
 class GripRequest(_Request):
     cmd: Literal["grip"]
     force_N: Finite
@@ -83,12 +89,12 @@ class HoldVoltageRequest(_Request):
 
 
 Request = Annotated[
-    StatusRequest | StatsRequest | GripRequest | SetpointRequest | ReleaseRequest | TareRequest
+    StatusRequest | StatsRequest | DescribeRequest | GripRequest | SetpointRequest | ReleaseRequest | TareRequest
     | EstopRequest | ResetRequest | MoveRequest | HoldVoltageRequest,
     Field(discriminator="cmd"),
 ]
 _REQUEST = TypeAdapter(Request)
-COMMANDS = ("status", "stats", "grip", "setpoint", "release", "tare", "estop", "reset", "move",
+COMMANDS = ("status", "stats", "describe", "grip", "setpoint", "release", "tare", "estop", "reset", "move",
             "hold_voltage")
 
 
