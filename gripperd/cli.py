@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -49,6 +50,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    # BLAS worker threads would spin beside the loop thread: the daemon needs none
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    from gripperd import log
+    from gripperd.daemon import Daemon
+
+    log.configure(args.log_level)
+    cfg = load_config(args.config)
+    if args.clock is not None:
+        cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"clock": args.clock})})
+    if cfg.loop.clock == "device":
+        raise UsageError("the device clock (bench DAQ) is not wired into `run` yet; "
+                         "use a configuration with loop.clock = \"host\"")
+    return Daemon(cfg).serve(max_seconds=args.seconds)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gripperd", description="LQG force control of the FT-G100 microgripper bench.")
@@ -62,6 +80,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help=f"configuration file (default: {DEFAULT_CONFIG.name})")
         p.set_defaults(func=func)
         return p
+
+    p = add("run", cmd_run, "the daemon: the 20 kHz loop, commands and telemetry over ZeroMQ")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="stop after this long (default: until SIGTERM/SIGINT)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument("--clock", choices=["host", "sim"], default=None,
+                   help="override loop.clock: host (20 kHz real time, default of sim.toml) or "
+                        "sim (unpaced lockstep, for tests)")
 
     p = add("design", cmd_design, "model, gains and closed-loop figures of the LQG design")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

@@ -180,7 +180,19 @@ class LoopParams(_Frozen):
     tare_s: Positive
     settle_s: Positive  # hold at V_in0 after the approach, averaging the contact force F0
     late_ticks_fault: Annotated[int, Field(gt=0)]  # this many consecutive late ticks -> FAULT
+    spin_margin_s: Annotated[float, Field(ge=0.0, le=0.01)] = 15e-6  # host clock: sleep, then spin
+    shutdown_timeout_s: Annotated[float, Field(gt=0.0, le=30.0)] = 2.0  # SIGTERM ramp-down limit
     telemetry_block: Annotated[int, Field(gt=0, le=65536)] = 200
+
+
+class RtParams(_Frozen):
+    """Real-time hardening of the loop thread (gripperd/rt.py); each step is reported."""
+
+    enabled: bool = True
+    priority: Annotated[int, Field(ge=1, le=99)] = 80
+    cpu: Annotated[int, Field(ge=0)] | None = None
+    lock_memory: bool = True
+    dma_latency: bool = True
 
 
 class ApiParams(_Frozen):
@@ -219,6 +231,7 @@ class Config(_Frozen):
     sim: SimParams
     loop: LoopParams
     api: ApiParams = ApiParams()
+    rt: RtParams = RtParams()
     source_text: str = Field(default="", exclude=True, repr=False)
 
     @model_validator(mode="after")

@@ -11,11 +11,13 @@ disabled).  ``run`` is the hot loop: locals bound once, scalar floats only.
 from __future__ import annotations
 
 import contextlib
+import time
 from collections.abc import Callable
 
 import numpy as np
 
 from drivers.hal import DriverError, Rig
+from gripperd.clocks import Histogram
 from gripperd.compensator import LqgCompensator
 from gripperd.config import Config
 from gripperd.design import Design, design
@@ -43,9 +45,10 @@ class LoopEngine:
         self.driver_errors = 0
 
     def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
-            check_every: int = 1) -> int:
+            check_every: int = 1, compute: Histogram | None = None) -> int:
         """Run up to ``max_ticks`` ticks, or until ``until()`` is true (checked every
-        ``check_every`` ticks).  Returns the number of ticks run."""
+        ``check_every`` ticks).  With ``compute``, each tick's work (from the clock's return to
+        the telemetry hand-off) is added to that histogram in ns.  Returns the ticks run."""
         rig, sup, tel = self.rig, self.sup, self.telemetry
         wait, lateness = rig.clock.wait, rig.clock.lateness_s
         read, write = rig.readout.read_vout, rig.amplifier.write_voltage
@@ -56,11 +59,15 @@ class LoopEngine:
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = period
         late_fault = self.cfg.loop.late_ticks_fault
+        now = time.monotonic_ns
+        t_wake = now()
         done = 0
         while done < max_ticks:
             done += 1
             try:
                 k = wait()
+                if compute is not None:
+                    t_wake = now()
                 vout = read()
                 v = tick(vout)
                 write(v)
@@ -95,6 +102,8 @@ class LoopEngine:
             tel.fill += 1
             if tel.fill == rows:
                 tel.emit()
+            if compute is not None:
+                compute.add(now() - t_wake)
             if until is not None and done % check_every == 0 and until():
                 break
         return done

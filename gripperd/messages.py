@@ -89,13 +89,14 @@ class HoldVoltageRequest(_Request):
 
 
 Request = Annotated[
-    StatusRequest | StatsRequest | DescribeRequest | GripRequest | SetpointRequest | ReleaseRequest | TareRequest
-    | EstopRequest | ResetRequest | MoveRequest | HoldVoltageRequest,
+    StatusRequest | StatsRequest | DescribeRequest | GripRequest | SetpointRequest
+    | ReleaseRequest | TareRequest | EstopRequest | ResetRequest | MoveRequest
+    | HoldVoltageRequest,
     Field(discriminator="cmd"),
 ]
 _REQUEST = TypeAdapter(Request)
-COMMANDS = ("status", "stats", "describe", "grip", "setpoint", "release", "tare", "estop", "reset", "move",
-            "hold_voltage")
+COMMANDS = ("status", "stats", "describe", "grip", "setpoint", "release", "tare", "estop",
+            "reset", "move", "hold_voltage")
 
 
 class ProtocolError(Exception):
@@ -180,7 +181,13 @@ def decode_telemetry(frame: bytes, dtype: np.dtype) -> np.ndarray:
 
 
 def encode_status(status: dict[str, Any]) -> bytes:
-    return TOPIC_STATUS + json.dumps(_clean(status)).encode()
+    """The status frame; a producer that already wrote null for non-finite values pays no
+    cleaning pass (the loop thread sends this between ticks)."""
+    try:
+        text = json.dumps(status, allow_nan=False)
+    except ValueError:
+        text = json.dumps(_clean(status))
+    return TOPIC_STATUS + text.encode()
 
 
 def decode_status(frame: bytes) -> dict[str, Any]:

@@ -1,0 +1,116 @@
+"""Loop clocks and the allocation-free histograms that measure them.
+
+``HostClock``: absolute deadlines t0 + k P on CLOCK_MONOTONIC; ``wait`` sleeps until a margin
+before the deadline, then spins.  A tick that starts more than one period late is counted as
+missed and skipped: the clock jumps to the latest deadline already due instead of running the
+missed ticks back to back (no burst).  An optional ``on_tick(n)`` advances whatever must follow
+real time (the simulated plant, ``n`` samples per wait, n > 1 after a skip).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+
+class Histogram:
+    """Fixed-bin counts of a duration in nanoseconds: no allocation when adding."""
+
+    def __init__(self, bin_ns: int = 500, bins: int = 4000):
+        self.bin_ns = bin_ns
+        self.counts = [0] * (bins + 1)  # last bin: overflow
+        self.last = bins
+        self.n = 0
+        self.max_ns = 0
+        self.total_ns = 0
+
+    def add(self, ns: int) -> None:
+        i = ns // self.bin_ns
+        self.counts[i if i < self.last else self.last] += 1
+        self.n += 1
+        self.total_ns += ns
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def quantile_s(self, q: float) -> float:
+        """Upper edge of the bin holding quantile q, in seconds (nan when empty)."""
+        if self.n == 0:
+            return float("nan")
+        need = q * self.n
+        acc = 0
+        for i, c in enumerate(self.counts):
+            acc += c
+            if acc >= need:
+                return min((i + 1) * self.bin_ns, self.max_ns) * 1e-9
+        return self.max_ns * 1e-9
+
+    def summary(self) -> dict[str, float | int]:
+        return {
+            "n": self.n,
+            "p50_s": self.quantile_s(0.5),
+            "p99_s": self.quantile_s(0.99),
+            "p999_s": self.quantile_s(0.999),
+            "max_s": self.max_ns * 1e-9,
+            "mean_s": self.total_ns / self.n * 1e-9 if self.n else float("nan"),
+        }
+
+    def reset(self) -> None:
+        for i in range(len(self.counts)):
+            self.counts[i] = 0
+        self.n = self.max_ns = self.total_ns = 0
+
+
+class HostClock:
+    """Paces ticks at ``period_s`` on the monotonic clock (HAL ``Clock``)."""
+
+    def __init__(self, period_s: float, spin_margin_s: float = 100e-6,
+                 on_tick: Callable[[int], None] | None = None,
+                 now_ns: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep):
+        self.period_s = period_s
+        self.period_ns = round(period_s * 1e9)
+        self.margin_ns = round(spin_margin_s * 1e9)
+        self.on_tick = on_tick
+        self._now = now_ns
+        self._sleep = sleep
+        self.k = -1
+        self.t0_ns = 0
+        self.missed = 0
+        self._lateness_ns = 0
+        self.lateness = Histogram(bin_ns=500, bins=4000)
+
+    def start(self) -> None:
+        """Tick 0 is due one period from now."""
+        self.t0_ns = self._now() + self.period_ns
+        self.k = -1
+
+    def wait(self) -> int:
+        if self.k < 0 and self.t0_ns == 0:
+            self.start()
+        k = self.k + 1
+        deadline = self.t0_ns + k * self.period_ns
+        now = self._now()
+        late = now - deadline
+        if late > self.period_ns:  # a deadline passed unserved: skip to the latest due tick
+            skip = late // self.period_ns
+            self.missed += skip
+            k += skip
+            lateness = late  # measured from the first deadline that was due
+        else:
+            remaining = -late
+            if remaining > self.margin_ns:
+                self._sleep((remaining - self.margin_ns) * 1e-9)
+            now = self._now()
+            while now < deadline:
+                now = self._now()
+            lateness = now - deadline
+        self._lateness_ns = lateness
+        self.lateness.add(lateness)
+        steps = k - self.k
+        self.k = k
+        if self.on_tick is not None:
+            self.on_tick(steps)
+        return k
+
+    def lateness_s(self) -> float:
+        return self._lateness_ns * 1e-9

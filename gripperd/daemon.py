@@ -1,0 +1,377 @@
+"""`gripperd run`: the 20 kHz loop on the host clock with its ZeroMQ command and telemetry sockets.
+
+One Python thread does everything (DESIGN.md): the loop runs ``poll_every_ticks`` ticks at a
+time; between two chunks, inside the same tick's slack, it polls the ROUTER socket without
+blocking (``Poller.poll(0)``, at most ``max_commands_per_poll`` requests), publishes the status
+topic when due, and renders the supervisor's events as log lines.  Telemetry blocks leave from
+the engine's hand-off with a copying, non-blocking single-frame send.  libzmq's own I/O threads are
+created before the loop thread is made real-time, so they keep the normal policy.
+
+SIGTERM and SIGINT ramp the actuator to 0 V (RELEASE) and exit 0.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+import numpy as np
+import zmq
+
+from drivers.hal import Rig
+from gripperd import __version__, log
+from gripperd.clocks import Histogram, HostClock
+from gripperd.config import Config, ConfigError
+from gripperd.endpoints import default_command_endpoint, default_telemetry_endpoint
+from gripperd.engine import LoopEngine
+from gripperd.messages import (
+    ProtocolError,
+    encode_status,
+    encode_telemetry,
+    parse_request,
+    reply_error,
+    reply_ok,
+)
+from gripperd.report import design_report
+from gripperd.rt import Hardening, freeze_gc, harden
+from gripperd.supervisor import CommandError, State, Supervisor
+from gripperd.telemetry import BASE_FIELDS, field_names
+
+LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
+
+
+def _num(x: float) -> float | None:
+    """JSON has no NaN: a non-finite figure is reported as null."""
+    return x if x == x and x not in (float("inf"), float("-inf")) else None
+
+
+def _endpoint_path(endpoint: str) -> Path | None:
+    return Path(endpoint[len("ipc://"):]) if endpoint.startswith("ipc://") else None
+
+
+def check_endpoint(endpoint: str) -> None:
+    """Refuse a tcp endpoint reachable from the network (CURVE keys are required there)."""
+    if endpoint.startswith("tcp://"):
+        host = urlsplit(endpoint).hostname or ""
+        if host not in LOOPBACK:
+            raise ConfigError(
+                f"endpoint {endpoint}: tcp on a non-loopback address needs CURVE keys, which "
+                "are not configured; use ipc:// or tcp://127.0.0.1:PORT")
+
+
+def build_sim_rig(cfg: Config, spin_margin_s: float) -> tuple[Rig, HostClock]:
+    """The simulated rig paced in real time: each host tick advances the plant (n samples after
+    a skip, so the plant keeps real time)."""
+    from drivers.sim import SimRig
+
+    sim = SimRig(cfg)
+    step = sim.clock.wait
+
+    def advance(n: int) -> None:
+        for _ in range(n):
+            step()
+
+    clock = HostClock(1.0 / cfg.loop.rate_Hz, spin_margin_s, on_tick=advance)
+    return Rig(clock, sim.readout, sim.amplifier, sim.interferometer, name="sim"), clock
+
+
+@dataclass
+class Counters:
+    commands: int = 0
+    refused: int = 0
+    bad_requests: int = 0
+    telemetry_blocks: int = 0
+    telemetry_dropped: int = 0
+    status_sent: int = 0
+
+
+class Daemon:
+    """The loop process: engine, sockets, supervisor commands, status and logs."""
+
+    def __init__(self, cfg: Config, rig: Rig | None = None, clock: HostClock | None = None):
+        self.cfg = cfg
+        self.log = log.get()
+        if rig is None:
+            if cfg.loop.clock == "sim":  # unpaced lockstep (tests): as fast as the CPU goes
+                from drivers.sim import SimRig
+
+                rig = SimRig(cfg).as_rig()
+            else:
+                rig, clock = build_sim_rig(cfg, cfg.loop.spin_margin_s)
+        self.rig = rig
+        self.clock = clock
+        self.counters = Counters()
+        self.engine = LoopEngine(cfg, rig, sink=self._publish_block)
+        self.sup: Supervisor = self.engine.sup
+        self.compute = Histogram(bin_ns=250, bins=4000)
+        self.housekeeping = Histogram(bin_ns=250, bins=4000)
+        self.started_at = dt.datetime.now(dt.UTC).isoformat()
+        self._describe = self._build_describe()
+        self.stop_requested = False
+        self.hardening = Hardening()
+        self.cmd_endpoint = cfg.api.command_endpoint or default_command_endpoint()
+        self.tlm_endpoint = cfg.api.telemetry_endpoint or default_telemetry_endpoint()
+        for ep in (self.cmd_endpoint, self.tlm_endpoint):
+            check_endpoint(ep)
+        self.ctx = zmq.Context()
+        self.router = self.ctx.socket(zmq.ROUTER)
+        self.pub = self.ctx.socket(zmq.PUB)
+        for s in (self.router, self.pub):
+            s.setsockopt(zmq.LINGER, 0)
+        self.router.setsockopt(zmq.ROUTER_MANDATORY, 0)
+        self.router.setsockopt(zmq.RCVHWM, 100)
+        self.pub.setsockopt(zmq.SNDHWM, cfg.api.telemetry_hwm)
+        self._bind(self.router, self.cmd_endpoint)
+        self._bind(self.pub, self.tlm_endpoint)
+        self.poller = zmq.Poller()
+        self.poller.register(self.router, zmq.POLLIN)
+
+    # ------------------------------------------------------------------ sockets
+    def _bind(self, sock: zmq.Socket, endpoint: str) -> None:
+        path = _endpoint_path(endpoint)
+        if path is not None:
+            path.parent.mkdir(mode=0o750, parents=True, exist_ok=True)
+            if path.exists():
+                path.unlink()  # a stale socket of a dead daemon
+        try:
+            sock.bind(endpoint)
+        except zmq.ZMQError as exc:
+            raise ConfigError(f"cannot bind {endpoint}: {exc}") from None
+        if path is not None:
+            os.chmod(path, self.cfg.api.ipc_mode)
+
+    def _publish_block(self, block: np.ndarray) -> None:
+        try:
+            self.pub.send(encode_telemetry(block), zmq.NOBLOCK, copy=True)
+            self.counters.telemetry_blocks += 1
+        except zmq.Again:
+            self.counters.telemetry_dropped += 1
+
+    def _poll_commands(self) -> None:
+        if not self.poller.poll(0):
+            return
+        for _ in range(self.cfg.api.max_commands_per_poll):
+            try:
+                frames = self.router.recv_multipart(zmq.NOBLOCK, copy=True)
+            except zmq.Again:
+                return
+            reply = self._handle(frames[-1])
+            envelope = frames[:-1]
+            with contextlib.suppress(zmq.ZMQError):
+                self.router.send_multipart([*envelope, reply], zmq.NOBLOCK)
+
+    def _handle(self, raw: bytes) -> bytes:
+        self.counters.commands += 1
+        try:
+            req = parse_request(raw)
+        except ProtocolError as exc:
+            self.counters.bad_requests += 1
+            return reply_error(exc.request_id, exc.code, str(exc))
+        sup = self.sup
+        try:
+            cmd = req.cmd
+            if cmd == "status":
+                return reply_ok(req.id, **self.status())
+            if cmd == "stats":
+                return reply_ok(req.id, **self.stats())
+            if cmd == "describe":
+                return reply_ok(req.id, **self._describe)
+            if cmd == "grip":
+                sup.cmd_grip(req.force_N)
+            elif cmd == "setpoint":
+                sup.cmd_setpoint(req.force_N)
+            elif cmd == "release":
+                sup.cmd_release()
+            elif cmd == "tare":
+                sup.cmd_tare()
+            elif cmd == "estop":
+                sup.cmd_estop()
+            elif cmd == "reset":
+                sup.cmd_reset()
+            elif cmd == "move":
+                sup.cmd_move(req.voltage_V)
+            elif cmd == "hold_voltage":
+                sup.cmd_hold_voltage(req.dv_V)
+            self.log.info("command", cmd=cmd, id=req.id, **{
+                k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
+            return reply_ok(req.id, state=State(sup.state).name)
+        except CommandError as exc:
+            self.counters.refused += 1
+            self.log.warning("command refused", cmd=req.cmd, code=exc.code, message=str(exc))
+            return reply_error(req.id, exc.code, str(exc))
+
+    # ------------------------------------------------------------------ reports
+    def _build_describe(self) -> dict[str, Any]:
+        rep = design_report(self.cfg, self.engine.design)
+        keys = ("A", "B", "C", "Kc", "Lc", "kalman_gain", "kalman_predictor_gain",
+                "model_source", "kalman_source", "operating_voltage_V", "closed_loop",
+                "estimate_error_std_N")
+        return {
+            "version": __version__,
+            "rate_Hz": self.cfg.loop.rate_Hz,
+            "n_states": self.engine.comp.n,
+            "columns": list(field_names(self.engine.comp.n)),
+            "column_descriptions": dict(BASE_FIELDS),
+            "config_toml": self.cfg.source_text,
+            "config_json": self.cfg.model_dump(mode="json"),
+            "design": {k: rep[k] for k in keys},
+            "started_at": self.started_at,
+            "rig": self.rig.name,
+        }
+
+    def loop_health(self) -> dict[str, Any]:
+        lat = self.clock.lateness if self.clock is not None else None
+        late = self.engine.late_ticks
+        return {
+            "rate_Hz": self.cfg.loop.rate_Hz,
+            "clock": "host" if self.clock is not None else self.cfg.loop.clock,
+            "ticks": self.engine.ticks,
+            "late_ticks": late,
+            "missed_deadlines": self.clock.missed if self.clock is not None else 0,
+            "consecutive_late": self.engine.consecutive_late,
+            "lateness_p99_s": _num(lat.quantile_s(0.99)) if lat else None,
+            "lateness_max_s": lat.max_ns * 1e-9 if lat else None,
+            "compute_p50_s": _num(self.compute.quantile_s(0.5)),
+            "compute_p99_s": _num(self.compute.quantile_s(0.99)),
+            "compute_max_s": self.compute.max_ns * 1e-9,
+            "degraded": self.hardening.degraded,
+        }
+
+    def status(self) -> dict[str, Any]:
+        sup = self.sup
+        return {
+            "state": State(sup.state).name,
+            "fault": sup.fault.name,
+            "tared": sup.tared,
+            "tick": self.engine.ticks,
+            "t_s": self.engine.ticks * self.engine.period_s,
+            "reference_N": sup.reference,
+            "target_N": sup.target,
+            "force_meas_N": _num(sup.force_meas),
+            "force_est_N": _num(sup.force_est),
+            "voltage_V": sup.v_cmd,
+            "amplifier_enabled": self.rig.amplifier.enabled,
+            "loop": self.loop_health(),
+            "hardening": self.hardening.results,
+            "version": __version__,
+        }
+
+    def stats(self) -> dict[str, Any]:
+        lat = self.clock.lateness.summary() if self.clock is not None else {}
+        return {
+            "lateness": lat,
+            "compute": self.compute.summary(),
+            "housekeeping": self.housekeeping.summary(),
+            "counters": vars(self.counters) | {
+                "driver_errors": self.engine.driver_errors,
+                "safety_clamped": self.sup.safety.clamped,
+                "safety_slewed": self.sup.safety.slewed,
+            },
+            "loop": self.loop_health(),
+        }
+
+    def _drain_events(self, limit: int = 1) -> None:
+        """Render up to ``limit`` supervisor events as log lines (~50 us each: one per chunk
+        boundary in the loop, all at shutdown)."""
+        ev = self.sup.events
+        for _ in range(limit):
+            if not ev:
+                return
+            tick, state, why = ev.popleft()
+            if state in ("FAULT", "ESTOP"):
+                self.log.error("state", state=state, reason=why, tick=tick,
+                               fault=self.sup.fault.name)
+            else:
+                self.log.info("state", state=state, reason=why, tick=tick)
+
+    # ------------------------------------------------------------------ the loop
+    def request_stop(self, signum: int = 0, _frame: object = None) -> None:
+        self.stop_requested = True
+
+    def serve(self, max_seconds: float | None = None) -> int:
+        """Run until SIGTERM/SIGINT (or ``max_seconds``); returns the exit status."""
+        cfg = self.cfg
+        signal.signal(signal.SIGTERM, self.request_stop)
+        signal.signal(signal.SIGINT, self.request_stop)
+        self.hardening = harden(cfg.rt.enabled, cfg.rt.priority, cfg.rt.cpu, cfg.rt.lock_memory,
+                                cfg.rt.dma_latency)
+        self.log.info("start", version=__version__, rig=self.rig.name,
+                      command=self.cmd_endpoint, telemetry=self.tlm_endpoint,
+                      rate_Hz=cfg.loop.rate_Hz, **self.hardening.results)
+        if self.hardening.degraded:
+            self.log.warning("DEGRADED real time: some hardening failed or was skipped; "
+                             "expect late ticks", **{k: v for k, v in
+                                                     self.hardening.results.items()
+                                                     if not v.startswith("ok")})
+        engine, chunk = self.engine, cfg.api.poll_every_ticks
+        status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz / chunk))
+        deadline = None if max_seconds is None else time.monotonic() + max_seconds
+        now = time.monotonic_ns
+        chunks = 0
+        pending: dict[str, Any] | None = None
+        stopping_since: float | None = None
+        # everything is allocated by now: freeze it and stop the collector, so that no collection
+        # pause ever lands in the loop (a full collection here takes ~50 ms)
+        freeze_gc(self.hardening)
+        self.log.info("gc", gc_freeze=self.hardening.results["gc_freeze"])
+        if self.clock is not None:
+            self.clock.start()
+        try:
+            while True:
+                engine.run(chunk, compute=self.compute)
+                t0 = now()
+                chunks += 1
+                self._poll_commands()
+                # the status topic costs ~40 us: built at one chunk boundary, sent at the next
+                phase = chunks % status_every
+                if phase == 0:
+                    pending = self.status()
+                elif phase == 1 and pending is not None:
+                    with contextlib.suppress(zmq.Again):
+                        self.pub.send(encode_status(pending), zmq.NOBLOCK)
+                        self.counters.status_sent += 1
+                    pending = None
+                if self.sup.events:
+                    self._drain_events()
+                if deadline is not None and time.monotonic() >= deadline:
+                    self.stop_requested = True
+                if self.stop_requested:
+                    if stopping_since is None:
+                        stopping_since = time.monotonic()
+                        self.log.info("stopping: ramping the actuator to 0 V")
+                        if self.sup.state not in (State.IDLE, State.ESTOP, State.FAULT):
+                            self.sup.cmd_release()
+                    idle = self.sup.state in (State.IDLE, State.ESTOP, State.FAULT)
+                    if idle or time.monotonic() - stopping_since > cfg.loop.shutdown_timeout_s:
+                        break
+                self.housekeeping.add(now() - t0)
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        """0 V, amplifier off, last telemetry out, sockets closed."""
+        with contextlib.suppress(Exception):
+            self.rig.amplifier.write_voltage(0.0)
+        with contextlib.suppress(Exception):
+            self.rig.close()
+        with contextlib.suppress(Exception):
+            self.engine.flush()
+        self._drain_events(limit=len(self.sup.events))
+        self.log.info("stopped", **self.loop_health())
+        self.hardening.close()
+        for ep in (self.cmd_endpoint, self.tlm_endpoint):
+            path = _endpoint_path(ep)
+            if path is not None:
+                with contextlib.suppress(OSError):
+                    path.unlink()
+        self.router.close(0)
+        self.pub.close(0)
+        self.ctx.term()
