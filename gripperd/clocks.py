@@ -41,6 +41,8 @@ class Histogram:
         for i, c in enumerate(self.counts):
             acc += c
             if acc >= need:
+                if i == self.last:  # overflow bin: the only figure known is the maximum
+                    return self.max_ns * 1e-9
                 return min((i + 1) * self.bin_ns, self.max_ns) * 1e-9
         return self.max_ns * 1e-9
 
