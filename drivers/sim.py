@@ -117,6 +117,7 @@ class SimClock:
     function itself, bound at construction (one call less per tick)."""
 
     wait: Callable[[], int]
+    lockstep = True  # never late: the engine skips its lateness bookkeeping
 
     def __init__(self, rig: SimRig, step: Callable[[], int]) -> None:
         self.period_s = rig.period_s

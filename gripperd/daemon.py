@@ -271,8 +271,8 @@ class Daemon:
             "housekeeping": self.housekeeping.summary(),
             "counters": vars(self.counters) | {
                 "driver_errors": self.engine.driver_errors,
-                "safety_clamped": self.sup.safety.clamped,
-                "safety_slewed": self.sup.safety.slewed,
+                "safety_clamped": self.sup.clamped,
+                "safety_slewed": self.sup.slewed,
             },
             "loop": self.loop_health(),
         }

@@ -59,8 +59,11 @@ class LoopEngine:
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = period
         late_fault = self.cfg.loop.late_ticks_fault
+        paced = not getattr(rig.clock, "lockstep", False)
         now = time.monotonic_ns
         t_wake = now()
+        fill = tel.fill
+        ticks0 = self.ticks
         done = 0
         while done < max_ticks:
             done += 1
@@ -77,16 +80,16 @@ class LoopEngine:
                 sup.fail(Fault.DRIVER)
                 with contextlib.suppress(DriverError):
                     write(0.0)
-                k, vout, v, f_ifm = self.ticks, float("nan"), 0.0, float("nan")
-            if lateness() > late_limit:
-                self.late_ticks += 1
-                self.consecutive_late += 1
-                if self.consecutive_late >= late_fault:
-                    sup.fail(Fault.LATE_TICKS)
-            else:
-                self.consecutive_late = 0
-            self.ticks += 1
-            base = tel.fill * width
+                k, vout, v, f_ifm = ticks0 + done - 1, float("nan"), 0.0, float("nan")
+            if paced:
+                if lateness() > late_limit:
+                    self.late_ticks += 1
+                    self.consecutive_late += 1
+                    if self.consecutive_late >= late_fault:
+                        sup.fail(Fault.LATE_TICKS)
+                else:
+                    self.consecutive_late = 0
+            base = fill * width
             buf[base] = k
             buf[base + 1] = k * period
             buf[base + 2] = sup.state
@@ -99,13 +102,20 @@ class LoopEngine:
             base += 9
             for i in range(n):
                 buf[base + i] = s[i]
-            tel.fill += 1
-            if tel.fill == rows:
+            fill += 1
+            if fill == rows:
+                tel.fill = fill
                 tel.emit()
+                fill = 0
             if compute is not None:
                 compute.add(now() - t_wake)
-            if until is not None and done % check_every == 0 and until():
-                break
+            if until is not None and done % check_every == 0:
+                tel.fill = fill
+                self.ticks = ticks0 + done
+                if until():
+                    break
+        tel.fill = fill
+        self.ticks = ticks0 + done
         return done
 
     def flush(self) -> None:

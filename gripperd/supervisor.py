@@ -20,6 +20,7 @@ from collections import deque
 from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator
 from gripperd.config import Config
+from gripperd.gripstep import build_grip_step
 from gripperd.safety import Fault, SafetyChain
 
 
@@ -56,6 +57,8 @@ class Supervisor:
         self.dt = dt
         self.v0 = cfg.design.operating_voltage_V
         self.input_map = InputMap(cfg)
+        self._grip_step, self._step_counts, _ = build_grip_step(compensator, self.input_map,
+                                                                self.safety)
         self.s_n = cfg.sensing.sensitivity_N_per_V
         self.f_max = cfg.limits.force_max_N
         rms = math.sqrt(cfg.noise.measurement_variance_V2) * self.s_n
@@ -233,17 +236,16 @@ class Supervisor:
                 ref = ref + step if tgt > ref else ref - step
             self.reference = ref
             f0 = self.f0
-            u = self.comp.update((fmeas - f0) / self.s_n, ref - f0)
-            fest = self._s[self._n] + f0
-            self.force_est = fest
-            imap = self.input_map
-            v = self.v0 + self.hold_dv if self.open_loop else imap.voltage(u)
-            v = self.safety.apply(v, self.v_cmd)
+            s_n = self.s_n
+            if self.open_loop:
+                v = self._open_loop_step((fmeas - f0) / s_n, ref - f0)
+            else:
+                v = self._grip_step((fmeas - f0) / s_n, ref - f0, self.v_cmd)
             if v != v:
                 self._latch(_FAULT, Fault.NONFINITE, "control")
                 return 0.0
-            # the estimator is fed the input actually applied, in the model's coordinates
-            self.comp.predict(imap.equivalent(v))
+            fest = self._s[self._n] + f0
+            self.force_est = fest
             if fest > self.f_max or fmeas > self.f_max_raw:
                 self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
                 return 0.0
@@ -287,6 +289,24 @@ class Supervisor:
             return 0.0
         self.v_cmd = 0.0
         return 0.0
+
+    def _open_loop_step(self, y: float, r: float) -> float:
+        """GRIP with the voltage held at V_in0 + dV: estimate, safety, predict (rare path)."""
+        self.comp.update(y, r)
+        v = self.safety.apply(self.v0 + self.hold_dv, self.v_cmd)
+        if v == v:
+            self.comp.predict(self.input_map.equivalent(v))
+        return v
+
+    @property
+    def clamped(self) -> int:
+        """Voltages the safety chain clamped to [0, V_max], all paths."""
+        return self.safety.clamped + self._step_counts[0]
+
+    @property
+    def slewed(self) -> int:
+        """Voltages the safety chain slew-limited, all paths."""
+        return self.safety.slewed + self._step_counts[1]
 
     def _enter_grip(self, f0: float) -> None:
         """Bumpless: estimator at the steady state of V = V_in0, reference from F0."""

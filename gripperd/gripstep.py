@@ -1,0 +1,117 @@
+"""The GRIP tick fused into one generated function: measurement update, control law, input map,
+safety chain (clamp, slew), equivalent input, time update.
+
+It is the composition of ``LqgCompensator.update``, ``InputMap.voltage``, ``SafetyChain.apply``,
+``InputMap.equivalent`` and ``LqgCompensator.predict``, written out once with every gain, limit
+and table step as a literal, so a tick pays one Python call instead of five and no attribute
+look-ups.  ``tests/test_gripstep.py`` checks it equal to the composition over random steps.
+
+Signature: ``step(y, r, v_prev) -> v`` with y the Vout deviation (V), r the force-reference
+deviation (N) and v_prev the voltage commanded last tick; returns the voltage to command, or nan
+when the control law produced a non-finite value (the caller faults and re-initialises the
+estimator before any later GRIP).  State: the compensator's list ``s`` (``s[:n]`` the prior for
+the next tick, ``s[n]`` the force estimate of this one) and ``counts = [clamped, slewed]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from gripperd.actuation import InputMap
+from gripperd.compensator import LqgCompensator, _dot
+from gripperd.safety import SafetyChain
+
+
+def _lit(x: float) -> str:
+    return repr(float(x))
+
+
+def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain
+                    ) -> tuple[Callable[[float, float, float], float], list[int], str]:
+    """(step, counts, source): the fused GRIP tick for these pieces."""
+    d = comp.design
+    A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
+    Cy, M, Kc = d.Cy.ravel(), d.M.ravel(), d.Kc.ravel()
+    n = comp.n
+    x = [f"x{i}" for i in range(n)]
+    v0 = imap.v0
+    lines = [
+        "def step(y, r, v_prev, s=s, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
+        "    " + "; ".join(f"x{i} = s[{i}]" for i in range(n)),
+        f"    e = y - ({_dot(Cy, x)})",
+        *(f"    x{i} += {_lit(M[i])}*e" for i in range(n)),
+        "    " + "; ".join(f"s[{i}] = x{i}" for i in range(n)),
+        f"    s[{n}] = {_dot(C, x)}",
+        f"    u = -({_dot(Kc, x)}) + {_lit(d.Lc)}*r",
+        "    if u != u:",
+        "        return u",
+    ]
+    # input map: u -> v
+    if imap.kind == "none":
+        lines.append(f"    v = {_lit(v0)} + u")
+    else:
+        quad = [f"    r2 = {_lit(v0 * v0)} + {_lit(2 * v0)}*u",
+                "    v = sqrt(r2) if r2 > 0.0 else 0.0"]
+        if imap.kind == "static":
+            last = len(imap._v_tab) - 1
+            lines += [
+                "    if u >= 0.0:",
+                f"        q = u*{_lit(1.0 / imap._u_step)}",
+                "        i = int(q)",
+                f"        if i >= {last}:",
+                f"            v = {_lit(imap._v_tab[-1])} + (q - {last})*{_lit(imap._u_step)}",
+                "        else:",
+                "            a = vt[i]",
+                "            v = a + (q - i)*(vt[i + 1] - a)",
+                "    else:",
+                *("    " + q for q in quad),
+            ]
+        else:
+            lines += quad
+    # safety chain: clamp, slew (same order and counters as SafetyChain.apply)
+    lines += [
+        f"    if v > {_lit(safety.v_max)}:",
+        f"        v = {_lit(safety.v_max)}",
+        "        counts[0] += 1",
+        "    elif v < 0.0:",
+        "        v = 0.0",
+        "        counts[0] += 1",
+        f"    if v > v_prev + {_lit(safety.slew_per_tick)}:",
+        f"        v = v_prev + {_lit(safety.slew_per_tick)}",
+        "        counts[1] += 1",
+        f"    elif v < v_prev - {_lit(safety.slew_per_tick)}:",
+        f"        v = v_prev - {_lit(safety.slew_per_tick)}",
+        "        counts[1] += 1",
+    ]
+    # equivalent input of the voltage applied
+    if imap.kind == "none":
+        lines.append(f"    ue = v - {_lit(v0)}")
+    else:
+        quad_eq = f"ue = (v*v - {_lit(v0 * v0)})*{_lit(1.0 / (2 * v0))}"
+        if imap.kind == "static":
+            last = len(imap._u_tab) - 1
+            lines += [
+                f"    if v >= {_lit(v0)}:",
+                f"        q = (v - {_lit(v0)})*{_lit(1.0 / imap._v_step)}",
+                "        i = int(q)",
+                f"        if i >= {last}:",
+                f"            ue = {_lit(imap._u_tab[-1])}",
+                "        else:",
+                "            a = ut[i]",
+                "            ue = a + (q - i)*(ut[i + 1] - a)",
+                "    else:",
+                f"        {quad_eq}",
+            ]
+        else:
+            lines.append(f"    {quad_eq}")
+    lines += [f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'ue'])}" for i in range(n)]
+    lines.append("    return v")
+    source = "\n".join(lines) + "\n"
+    counts = [0, 0]
+    ns: dict[str, object] = {"s": comp.s, "counts": counts, "vt": imap._v_tab,
+                             "ut": imap._u_tab, "sqrt": math.sqrt}
+    exec(compile(source, "<grip-step>", "exec"), ns)  # noqa: S102 - generated here
+    return ns["step"], counts, source  # type: ignore[return-value]
