@@ -90,18 +90,9 @@ class LoopEngine:
                 else:
                     self.consecutive_late = 0
             base = fill * width
-            buf[base] = k
-            buf[base + 1] = k * period
-            buf[base + 2] = sup.state
-            buf[base + 3] = vout
-            buf[base + 4] = sup.force_meas
-            buf[base + 5] = sup.force_est
-            buf[base + 6] = f_ifm
-            buf[base + 7] = sup.reference
-            buf[base + 8] = v
-            base += 9
-            for i in range(n):
-                buf[base + i] = s[i]
+            buf[base:base + 9] = (k, k * period, sup.state, vout, sup.force_meas, sup.force_est,
+                                  f_ifm, sup.reference, v)
+            buf[base + 9:base + width] = s[:n]
             fill += 1
             if fill == rows:
                 tel.fill = fill
