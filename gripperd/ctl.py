@@ -1,9 +1,10 @@
-"""`gripperctl`: command-line client of a running gripperd (status, grip, monitor, ...).
+"""`gripperctl`: command-line client of a running gripperd (status, grip, monitor, record, ...).
 
 Exit status: 0 success; 1 other failure (protocol mismatch, ...); 2 usage or value error;
-3 the daemon refused the command; 4 no answer (timeout, daemon not running).  Every failure is
-one line on stderr, ``gripperctl: error: ...``.  ``--json`` prints one JSON object on stdout.
-Values go over the wire in SI units (``force_N``, ``voltage_V``).
+3 the daemon refused the command; 4 no answer (timeout, daemon not running); 5 ``record`` lost
+samples (without ``--allow-gaps``); 130 interrupted (Ctrl-C).  Every failure is one line on
+stderr, ``gripperctl: error: ...``.  ``--json`` prints one JSON object on stdout.  Values go over
+the wire in SI units (``force_N``, ``voltage_V``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import shutil
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, NoReturn, TextIO
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NoReturn, TextIO
 
 import numpy as np
 import zmq
@@ -35,7 +37,7 @@ from gripperd.endpoints import (
     client_command_endpoint,
     client_telemetry_endpoint,
 )
-from gripperd.messages import ProtocolError
+from gripperd.messages import TOPIC_TELEMETRY, ProtocolError
 from gripperd.units import (
     format_duration,
     format_force,
@@ -44,15 +46,27 @@ from gripperd.units import (
     parse_voltage,
 )
 
+if TYPE_CHECKING:
+    from gripperd.recording import Capture
+
 PROG = "gripperctl"
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE, EXIT_REFUSED, EXIT_TIMEOUT = 0, 1, 2, 3, 4
+EXIT_GAPS, EXIT_INTERRUPTED = 5, 130
 WAIT_S = 2.0  # monitor: show "waiting for ..." after this long without any frame
 TLM_ONLY_REFRESH_S = 0.2  # monitor: refresh rate from telemetry blocks when no status arrives
+TELEMETRY_WAIT_S = 2.0  # record: default wait for the first block (and at most between blocks)
+PROGRESS_TTY_S = 0.2  # record: redraw interval of the progress line on a terminal
+PROGRESS_PLAIN_S = 5.0  # record: interval of plain progress lines when not a terminal
+FALLBACK_OPERATING_VOLTAGE_V = 60.0  # plot: V_in0 when the recording's configuration lacks it
 _ENVELOPE = ("v", "id", "ok")
 
 
 class UsageError(Exception):
     """A bad command line or value; exit status 2."""
+
+
+class CommandFailed(ClientError):
+    """A failure whose message says it all (exit status 1)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -402,6 +416,253 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ----------------------------------------------------------------------------- record
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+class RecordProgress:
+    """One progress line redrawn in place on a terminal; plain lines every few seconds otherwise.
+    """
+
+    def __init__(self, stream: TextIO, ansi: bool, seconds: float, rate_Hz: float):
+        self.stream = stream
+        self.ansi = ansi
+        self.seconds = seconds
+        self.rate_Hz = rate_Hz
+        self.last = -math.inf
+        self.drawn = False
+
+    def line(self, cap: Capture) -> str:
+        return (f"recording {cap.covered / self.rate_Hz:.1f} / {self.seconds:g} s   "
+                f"samples {cap.received}   lost {cap.lost}")
+
+    def update(self, cap: Capture) -> None:
+        now = time.monotonic()
+        if now - self.last < (PROGRESS_TTY_S if self.ansi else PROGRESS_PLAIN_S):
+            return
+        self.last = now
+        if self.ansi:
+            self.stream.write(f"\r{self.line(cap)}\x1b[K")
+        else:
+            self.stream.write(self.line(cap) + "\n")
+        self.drawn = True
+        self.stream.flush()
+
+    def finish(self, cap: Capture) -> None:
+        """The final figures; on a terminal the line is ended so later output starts afresh."""
+        if self.ansi and self.drawn:
+            self.stream.write(f"\r{self.line(cap)}\x1b[K\n")
+            self.stream.flush()
+
+
+def _writable(path: Path) -> Path:
+    if path.is_dir():
+        raise UsageError(f"cannot write {str(path)!r}: it is a directory")
+    if not path.parent.is_dir():
+        raise UsageError(f"cannot write {str(path)!r}: no directory {str(path.parent)!r}")
+    return path
+
+
+def _first_block(sub: TelemetrySubscriber, endpoint: str, wait_s: float) -> np.ndarray:
+    """The first non-empty telemetry block within ``wait_s``; DaemonTimeout otherwise."""
+    deadline = time.monotonic() + wait_s
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            msg = sub.recv(remaining)
+        except ProtocolError:
+            continue
+        if msg is not None and msg[0] == "telemetry" and msg[1].size:
+            return msg[1]
+    raise DaemonTimeout(f"no telemetry from gripperd at {endpoint} within {wait_s:g} s "
+                        "(its command socket answered: is --telemetry right?)")
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from gripperd import recording
+
+    out = _writable(Path(args.out))
+    with _client(args) as client:
+        reply = _payload(client.request("describe"))
+    try:
+        header = recording.header_from_describe(reply, args.seconds, args.telemetry)
+    except recording.RecordingError as exc:
+        raise CommandFailed(str(exc)) from None
+    if header.missing:
+        print(f"{PROG}: warning: the daemon's describe reply lacks {', '.join(header.missing)}"
+              "; the recording will not carry them", file=sys.stderr)
+    rate = header.rate_Hz
+    wait_s = args.telemetry_timeout or max(TELEMETRY_WAIT_S, args.timeout)
+    try:
+        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,))
+    except zmq.ZMQError as exc:
+        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    progress = RecordProgress(sys.stdout, sys.stdout.isatty(), args.seconds, rate)
+    with sub:
+        try:
+            block = _first_block(sub, args.telemetry, wait_s)
+        except KeyboardInterrupt:
+            print(f"{PROG}: interrupted before any telemetry arrived; nothing written",
+                  file=sys.stderr)
+            return EXIT_INTERRUPTED
+        attrs = {**header.attrs, "record_started_at": recording.utc_now()}
+        try:
+            writer = recording.RecordingWriter(out, header.dtype, attrs,
+                                               recording.chunk_rows(rate))
+        except OSError as exc:
+            raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+        cap = recording.Capture(writer, attrs["samples_expected"])
+        if not progress.ansi:
+            print(f"recording {args.seconds:g} s ({attrs['samples_expected']} samples at "
+                  f"{rate:g} Hz) from {args.telemetry} to {out}", flush=True)
+        complete = False
+        try:
+            try:
+                last_rx = time.monotonic()
+                cap.add(block)
+                while not cap.done:
+                    progress.update(cap)
+                    try:
+                        msg = sub.recv(PROGRESS_TTY_S)
+                    except ProtocolError:
+                        continue  # its samples show up as a gap
+                    if msg is not None and msg[0] == "telemetry":
+                        cap.add(msg[1])
+                        last_rx = time.monotonic()
+                    elif time.monotonic() - last_rx > wait_s:
+                        raise DaemonTimeout(
+                            f"telemetry from gripperd at {args.telemetry} stopped for "
+                            f"{wait_s:g} s; kept {cap.received} samples "
+                            f"({cap.covered / rate:.3f} s) in {out}, marked incomplete")
+                complete = True
+            finally:
+                writer.close(complete)
+                progress.finish(cap)
+        except KeyboardInterrupt:
+            print(f"{PROG}: interrupted: kept {cap.covered / rate:.3f} of {args.seconds:g} s "
+                  f"({cap.received} samples, lost {cap.lost}) in {out}, marked incomplete",
+                  file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except recording.RecordingError as exc:
+            raise CommandFailed(f"{exc}; kept {cap.received} samples in {out}, marked "
+                                "incomplete") from None
+    print(f"recorded {cap.covered / rate:g} s: {cap.received} samples at {rate:g} Hz, "
+          f"lost {cap.lost}, to {out}")
+    if cap.lost:
+        lost = f"lost {_plural(cap.lost, 'sample')} in {_plural(writer.n_gaps, 'gap')}"
+        if args.allow_gaps:
+            print(f"{PROG}: warning: {lost} (recorded in the file's 'gaps')", file=sys.stderr)
+        else:
+            print(f"{PROG}: error: {lost} (the file is complete otherwise; --allow-gaps "
+                  "accepts this)", file=sys.stderr)
+            return EXIT_GAPS
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- plot
+
+
+def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any] | None, str]:
+    """scenarios.step_summary of the GRIP phase, or None and the reason there is none."""
+    from gripperd import recording
+    from gripperd.supervisor import State
+
+    grip = data[data["state"] == State.GRIP]
+    if grip.size == 0:
+        return None, "no GRIP phase in the plotted samples: no closed-loop figures"
+    if not np.any(np.isfinite(grip["force_ifm_N"])):
+        return None, ("no interferometer force (force_ifm_N) in the GRIP phase: the closed-loop "
+                      "figures need the true force")
+    try:
+        cfg = recording.config_from_attrs(attrs)
+    except recording.RecordingError as exc:
+        return None, f"no closed-loop figures: {exc}"
+    from gripperd.actuation import InputMap
+    from gripperd.design import design
+    from gripperd.scenarios import step_summary
+
+    d = design(cfg)
+    notes = []
+    if data["state"][0] == State.GRIP:
+        notes.append("the plotted samples start inside the GRIP phase: t95 and overshoot are not "
+                     "those of the grip's force step")
+    try:
+        kc = json.loads(attrs.get("gains_json") or "{}").get("Kc")
+    except (json.JSONDecodeError, AttributeError):
+        kc = None
+    if kc is not None and not np.allclose(np.ravel(kc), d.Kc.ravel(), rtol=1e-9, atol=0.0):
+        notes.append("the design rebuilt from the recorded configuration differs from the "
+                     "recorded gains (another gripperd version?); the optimum figures use the "
+                     "rebuilt one")
+    try:
+        return step_summary(cfg, d, InputMap(cfg), data), "; ".join(notes)
+    except (RuntimeError, ValueError, IndexError) as exc:
+        return None, f"no closed-loop figures: {exc}"
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from gripperd import recording
+    from gripperd.plots import plot_grip
+    from gripperd.scenarios import format_step
+
+    src, out = Path(args.file), _writable(Path(args.out))
+    try:
+        samples, attrs = recording.read(src)
+    except recording.RecordingError as exc:
+        raise CommandFailed(str(exc)) from None
+    if samples.size == 0:
+        raise CommandFailed(f"{src}: the recording holds no samples")
+    data = samples.copy()
+    data["t_s"] -= data["t_s"][0]  # the time axis (and --window) start at the first sample
+    span_s = float(data["t_s"][-1])
+    shown, window = data, None
+    if args.window is not None:
+        t0, t1 = args.window
+        if not t1 > t0:
+            raise UsageError(f"--window {t0:g} {t1:g}: T1 must be after T0")
+        shown = data[(data["t_s"] >= t0) & (data["t_s"] <= t1)]
+        if shown.size == 0:
+            raise UsageError(f"--window {t0:g} {t1:g} s holds no samples: the recording spans "
+                             f"0 to {span_s:.6g} s")
+        window = (t0, t1)
+    v0 = recording.operating_voltage_V(attrs)
+    if v0 is None:
+        v0 = FALLBACK_OPERATING_VOLTAGE_V
+        print(f"{PROG}: warning: no design.operating_voltage_V in the recorded configuration; "
+              f"assuming {v0:g} V", file=sys.stderr)
+    complete = attrs.get("complete")
+    state = "complete" if complete else "incomplete"
+    title = (f"{src.name}: {shown.size} samples, {attrs.get('sample_rate_Hz', 0):g} Hz, "
+             f"{state}, lost {attrs.get('lost_samples', 0)}; "
+             f"recorded {attrs.get('record_started_at', '?')}")
+    try:
+        plot_grip(data, out, title=title, operating_voltage_V=v0, window_s=window)
+    except OSError as exc:
+        raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+    summary, note = _closed_loop(shown, attrs)
+    if args.json:
+        _print_json({
+            "plot": str(out), "file": str(src), "samples": int(shown.size),
+            "start_s": float(shown["t_s"][0]), "end_s": float(shown["t_s"][-1]),
+            "complete": complete, "lost_samples": attrs.get("lost_samples"),
+            "operating_voltage_V": v0, "closed_loop": summary, "note": note or None,
+        })
+        return EXIT_OK
+    print(f"plot {out}: {shown.size} samples, {float(shown['t_s'][0]) * 1e3:.1f} to "
+          f"{float(shown['t_s'][-1]) * 1e3:.1f} ms of {src} ({state}, lost "
+          f"{attrs.get('lost_samples', 0)})")
+    if summary is not None:
+        # the table of `gripperd simulate step`, without its title line (seed, noise profile)
+        body = format_step({**summary, "seed": None, "noise_profile": None}).splitlines()[1:]
+        print("closed-loop figures of the GRIP phase (true force: interferometer)")
+        print("\n".join(body))
+    if note:
+        print(f"{PROG}: note: {note}", file=sys.stderr)
+    return EXIT_OK
+
+
 # ----------------------------------------------------------------------------- parser
 
 
@@ -412,6 +673,16 @@ def _positive_float(text: str) -> float:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text!r}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds, not {text!r}")
     return value
 
 
@@ -445,7 +716,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog=PROG, description="Command-line client of gripperd, the microgripper force "
         "control daemon. Forces accept SI numbers or prefixed units (10e-6, 10uN, 10µN).",
-        epilog="exit status: 0 ok, 2 usage error, 3 refused by the daemon, 4 no answer")
+        epilog="exit status: 0 ok, 1 other failure, 2 usage error, 3 refused by the daemon, "
+        "4 no answer, 5 record lost samples, 130 interrupted")
     parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
     _connection_options(parser, suppress=False)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -479,6 +751,34 @@ def build_parser() -> argparse.ArgumentParser:
             "live view of state, forces, voltage and loop health from the telemetry socket")
     p.add_argument("--count", type=_positive_int, default=None, metavar="N",
                    help="stop after N refreshes (for scripts; exit status 4 if nothing arrived)")
+    p = add("record", cmd_record,
+            "record S seconds of telemetry (every field of every sample, SI units) into an HDF5 "
+            "file with the daemon's configuration and gains")
+    p.epilog = ("The file covers the S x rate ticks from the first block received; lost samples "
+                "are counted from the sequence numbers and stored as gaps.  Ctrl-C keeps a "
+                "valid file marked incomplete (exit 130).  Exit status 5 when samples were lost "
+                "(unless --allow-gaps), 4 when the daemon or its telemetry does not answer.")
+    p.add_argument("--seconds", type=_positive_float, required=True, metavar="S",
+                   help="how long to record, in seconds of the daemon's loop time")
+    p.add_argument("--out", required=True, metavar="FILE.h5",
+                   help="the HDF5 file to write (replaced if it exists)")
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="exit 0 even if samples were lost (they are still reported and stored)")
+    p.add_argument("--telemetry-timeout", type=_positive_float, default=None, metavar="SECONDS",
+                   help=f"how long to wait for the first telemetry block, and at most between "
+                        f"blocks (default: {TELEMETRY_WAIT_S:g} s, or --timeout if longer)")
+    p = add("plot", cmd_plot,
+            "plot a recording like the paper's Figs 14/15 (reference, measured, estimated and "
+            "interferometer force in \u00b5N, commanded voltage, states as bands, time in ms) and "
+            "print its closed-loop figures when it holds a GRIP phase")
+    p.add_argument("file", metavar="FILE.h5", help="a recording made by 'gripperctl record'")
+    p.add_argument("--out", required=True, metavar="FILE.png", help="the image to write")
+    p.add_argument("--window", nargs=2, type=_finite_float, default=None, metavar=("T0", "T1"),
+                   help="show only T0 <= t <= T1, in seconds from the recording's first sample "
+                        "(relative to its start, like the time axis); the closed-loop figures "
+                        "are computed on the same window")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object on stdout (plot path, window, closed-loop figures)")
     return parser
 
 

@@ -90,8 +90,10 @@ class LoopEngine:
                 else:
                     self.consecutive_late = 0
             base = fill * width
-            buf[base:base + 9] = (k, k * period, sup.state, vout, sup.force_meas, sup.force_est,
-                                  f_ifm, sup.reference, v)
+            # seq counts the samples published (no holes: a missing seq is a lost sample);
+            # t_s is the clock's tick, so a skipped deadline shows as a jump in t_s
+            buf[base:base + 9] = (ticks0 + done - 1, k * period, sup.state, vout,
+                                  sup.force_meas, sup.force_est, f_ifm, sup.reference, v)
             buf[base + 9:base + width] = s[:n]
             fill += 1
             if fill == rows:

@@ -14,8 +14,8 @@ from collections.abc import Callable
 import numpy as np
 
 BASE_FIELDS = (
-    ("seq", "tick index since start (exact integer)"),
-    ("t_s", "loop time, s"),
+    ("seq", "sample number since start, one per executed tick (exact integer)"),
+    ("t_s", "loop time of the tick, s (jumps where late ticks were skipped)"),
     ("state", "supervisor state code (IDLE=0 TARE=1 APPROACH=2 GRIP=3 RELEASE=4 ESTOP=5 FAULT=6)"),
     ("vout_V", "MS3110 output as sampled"),
     ("force_meas_N", "(Vout - tare) S_n"),

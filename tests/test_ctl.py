@@ -263,7 +263,7 @@ def test_stats(daemon: FakeDaemon, capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_help_for_every_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
     commands = ["status", "stats", "grip", "setpoint", "release", "tare", "estop", "reset",
-                "move", "monitor"]
+                "move", "monitor", "record", "plot"]
     code, out, _ = run(["--help"], capsys)
     assert code == 0
     for name in commands:

@@ -1,0 +1,461 @@
+"""Telemetry recordings in HDF5: the writer behind `gripperctl record`, the reader behind `plot`.
+
+One file holds one recording:
+
+- dataset ``samples``: every field of every sample received, the telemetry dtype
+  (``telemetry.block_dtype``, little-endian float64, SI units), chunked and resizable.  Rows are
+  written a chunk at a time and the file is flushed after each chunk, so an interruption or a
+  crash loses at most the chunk being filled and leaves a readable file.
+- dataset ``gaps``: int64 rows ``(first_missing_seq, count)``, one per run of lost samples.
+- attributes: ``config_toml`` (the daemon's configuration text), ``config_json`` (the validated
+  configuration), ``gains_json`` (the design: gains and matrices), ``software_version``,
+  ``daemon_started_at``, ``record_started_at`` (ISO 8601, UTC), ``sample_rate_Hz``,
+  ``columns_json`` (column name -> description and unit), ``lost_samples``, ``complete`` (true
+  once the requested duration was covered), plus ``format``, ``format_version``, ``n_states``,
+  ``seconds_requested``, ``samples_expected``, ``samples_written``, ``gap_count``,
+  ``first_seq``, ``telemetry_endpoint``, ``rig``.
+
+A recording of S seconds covers the ``round(S * rate)`` ticks that start with the first sample
+received: ``samples`` holds those that arrived, ``gaps`` the ones that did not, so
+``samples_written + lost_samples == samples_expected`` in a complete file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from gripperd import telemetry
+from gripperd.client import SequenceTracker
+from gripperd.config import Config
+
+FORMAT = "gripperd-recording"
+FORMAT_VERSION = 1
+SAMPLES = "samples"
+GAPS = "gaps"
+CHUNK_S = 0.1  # rows per chunk (and per flush): this much time at the sample rate
+TOML_SEPARATOR = "# ---- "  # config.load_config joins an 'extends' chain with these lines
+DESIGN_KEYS = ("Kc", "Lc", "kalman_gain", "A", "B", "C", "model_source")
+_UNITS = {"_s": "s", "_V": "V", "_N": "N", "_Hz": "Hz"}
+
+
+class RecordingError(Exception):
+    """A recording cannot be made or read; the message says why."""
+
+
+class SequenceError(RecordingError):
+    """Sequence numbers went backwards: the daemon restarted during the recording."""
+
+
+# ----------------------------------------------------------------------------- header
+
+
+def column_descriptions(n_states: int) -> dict[str, str]:
+    """Column name -> description with its unit (``[1]``: a number without unit)."""
+    out: dict[str, str] = {}
+    for name, text in telemetry.BASE_FIELDS:
+        unit = next((u for suffix, u in _UNITS.items() if name.endswith(suffix)), "1")
+        out[name] = f"{text} [{unit}]"
+    for i in range(n_states):
+        out[f"x{i}"] = (f"Kalman state estimate x_hat[{i}], coordinates of the design model "
+                        "(nan outside GRIP) [model units]")
+    return out
+
+
+@dataclass(frozen=True)
+class Header:
+    """What a recording needs from the daemon's ``describe`` reply."""
+
+    rate_Hz: float
+    n_states: int
+    attrs: dict[str, Any]
+    missing: tuple[str, ...]  # fields the reply lacked (stored empty); for a warning
+
+    @property
+    def dtype(self) -> np.dtype:
+        return telemetry.block_dtype(self.n_states)
+
+
+def _text(value: Any) -> str:
+    return value if isinstance(value, str) else ""
+
+
+def header_from_describe(reply: dict[str, Any], seconds: float, telemetry_endpoint: str = ""
+                         ) -> Header:
+    """Validate a ``describe`` payload and turn it into the file's attributes.
+
+    ``rate_Hz`` and ``n_states`` are required (and ``columns``, if given, must be this client's
+    telemetry columns); other missing fields are stored empty and listed in ``missing``.
+    """
+    rate = reply.get("rate_Hz")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not (
+            math.isfinite(rate) and rate > 0):
+        raise RecordingError(f"describe reply: rate_Hz must be a positive number, not {rate!r}")
+    n_states = reply.get("n_states")
+    if isinstance(n_states, bool) or not isinstance(n_states, int) or n_states < 0:
+        raise RecordingError(f"describe reply: n_states must be a whole number >= 0, "
+                             f"not {n_states!r}")
+    expected = list(telemetry.field_names(n_states))
+    columns = reply.get("columns")
+    if columns is not None and list(columns) != expected:
+        raise RecordingError(f"the daemon's telemetry columns {columns} differ from this "
+                             f"client's {expected}: different gripperd versions?")
+    missing = [k for k in ("config_toml", "config_json", "version", "started_at", "columns")
+               if reply.get(k) is None]
+    config = reply.get("config_json")
+    if isinstance(config, str):
+        try:
+            config = json.loads(config)
+        except json.JSONDecodeError as exc:
+            raise RecordingError(f"describe reply: config_json is not JSON: {exc}") from None
+    design = reply.get("design")
+    if not isinstance(design, dict):
+        design = {}
+        missing.append("design")
+    else:
+        missing += [f"design.{k}" for k in DESIGN_KEYS if k not in design]
+    samples_expected = max(1, round(seconds * rate))
+    attrs: dict[str, Any] = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "config_toml": _text(reply.get("config_toml")),
+        "config_json": json.dumps(config),
+        "gains_json": json.dumps(design),
+        "software_version": _text(reply.get("version")),
+        "daemon_started_at": _text(reply.get("started_at")),
+        "record_started_at": "",
+        "rig": _text(reply.get("rig")),
+        "telemetry_endpoint": telemetry_endpoint,
+        "sample_rate_Hz": float(rate),
+        "n_states": n_states,
+        "columns_json": json.dumps(column_descriptions(n_states)),
+        "seconds_requested": float(seconds),
+        "samples_expected": samples_expected,
+    }
+    return Header(float(rate), n_states, attrs, tuple(missing))
+
+
+def utc_now() -> str:
+    """The current time, ISO 8601 in UTC."""
+    return dt.datetime.now(dt.UTC).isoformat()
+
+
+# ----------------------------------------------------------------------------- writer
+
+
+class RecordingWriter:
+    """An HDF5 recording being written: rows a chunk at a time, flushed after each chunk."""
+
+    def __init__(self, path: str | Path, dtype: np.dtype, attrs: dict[str, Any],
+                 chunk_rows: int):
+        self.path = Path(path)
+        self.dtype = np.dtype(dtype)
+        self.chunk_rows = max(1, int(chunk_rows))
+        self.written = 0
+        self.lost = 0
+        self.n_gaps = 0
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
+        self._file: h5py.File | None = h5py.File(self.path, "w")
+        f = self._file
+        try:
+            self._samples = f.create_dataset(SAMPLES, shape=(0,), maxshape=(None,),
+                                             dtype=self.dtype, chunks=(self.chunk_rows,))
+            self._gaps = f.create_dataset(GAPS, shape=(0, 2), maxshape=(None, 2),
+                                          dtype="<i8", chunks=(256, 2))
+            self._gaps.attrs["columns"] = "first_missing_seq, count"
+            for key, value in attrs.items():
+                f.attrs[key] = value
+            f.attrs["complete"] = False
+            self._sync()
+        except BaseException:
+            f.close()
+            self._file = None
+            raise
+
+    @property
+    def rows(self) -> int:
+        """Rows accepted so far (written or waiting for their chunk to fill)."""
+        return self.written + self._pending_rows
+
+    def append(self, rows: np.ndarray) -> None:
+        """Add samples; every full chunk goes to disk at once."""
+        if rows.dtype != self.dtype:
+            raise RecordingError(f"telemetry columns {rows.dtype.names} differ from the "
+                                 f"recording's {self.dtype.names}")
+        if rows.size == 0:
+            return
+        self._pending.append(np.array(rows, copy=True))
+        self._pending_rows += rows.size
+        if self._pending_rows >= self.chunk_rows:
+            full = self._pending_rows // self.chunk_rows * self.chunk_rows
+            self._write(full)
+            self._sync()
+
+    def add_gap(self, first_missing_seq: int, count: int) -> None:
+        """Record a run of ``count`` lost samples (on disk with the next flush)."""
+        n = self._gaps.shape[0]
+        self._gaps.resize(n + 1, axis=0)
+        self._gaps[n] = (first_missing_seq, count)
+        self.n_gaps += 1
+        self.lost += int(count)
+
+    def set_attrs(self, **attrs: Any) -> None:
+        assert self._file is not None
+        for key, value in attrs.items():
+            self._file.attrs[key] = value
+
+    def flush(self) -> None:
+        """Write every pending row (a partial chunk too) and flush the file."""
+        self._write(self._pending_rows)
+        self._sync()
+
+    def close(self, complete: bool) -> None:
+        """Write the rest, set ``complete`` and close; later calls do nothing."""
+        if self._file is None:
+            return
+        try:
+            self._write(self._pending_rows)
+            self._file.attrs["complete"] = bool(complete)
+            self._sync()
+        finally:
+            self._file.close()
+            self._file = None
+
+    def _write(self, n: int) -> None:
+        if n <= 0:
+            return
+        data = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._samples.resize(self.written + n, axis=0)
+        self._samples[self.written:self.written + n] = data[:n]
+        self.written += n
+        rest = data[n:]
+        self._pending = [rest] if rest.size else []
+        self._pending_rows = int(rest.size)
+
+    def _sync(self) -> None:
+        assert self._file is not None
+        a = self._file.attrs
+        a["samples_written"] = self.written
+        a["lost_samples"] = self.lost
+        a["gap_count"] = self.n_gaps
+        self._file.flush()
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close(complete=False)
+
+
+def find_gaps(expected: int | None, seq: np.ndarray) -> list[tuple[int, int]]:
+    """Runs ``(first_missing_seq, count)`` missing before ``seq`` (from ``expected``) and
+    inside it; ``seq`` is increasing."""
+    gaps: list[tuple[int, int]] = []
+    if seq.size == 0:
+        return gaps
+    if expected is not None and int(seq[0]) > expected:
+        gaps.append((expected, int(seq[0]) - expected))
+    steps = np.diff(seq)
+    for i in np.flatnonzero(steps > 1):
+        gaps.append((int(seq[i]) + 1, int(steps[i]) - 1))
+    return gaps
+
+
+class Capture:
+    """A fixed span of ticks into a RecordingWriter, from the first sample it is given.
+
+    Samples after the span are dropped; gaps in ``seq`` become gap records (counted with
+    SequenceTracker); a sequence number going backwards raises SequenceError.
+    """
+
+    def __init__(self, writer: RecordingWriter, samples_expected: int):
+        self.writer = writer
+        self.samples_expected = int(samples_expected)
+        self.tracker = SequenceTracker()
+        self.first_seq: int | None = None
+        self.next_seq: int | None = None
+
+    @staticmethod
+    def _restarted(last: int, now: int) -> None:
+        raise SequenceError(f"telemetry sequence number went back from {last} to {now}: "
+                            "gripperd restarted")
+
+    @property
+    def covered(self) -> int:
+        """Ticks of the span accounted for: received or known lost."""
+        if self.first_seq is None or self.next_seq is None:
+            return 0
+        return self.next_seq - self.first_seq
+
+    @property
+    def done(self) -> bool:
+        return self.covered >= self.samples_expected
+
+    @property
+    def lost(self) -> int:
+        return self.writer.lost
+
+    @property
+    def received(self) -> int:
+        return self.writer.rows
+
+    def add(self, block: np.ndarray) -> bool:
+        """Account for and store one telemetry block; returns ``done``."""
+        if block.size == 0 or self.done:
+            return self.done
+        if block.dtype != self.writer.dtype:
+            raise RecordingError(f"telemetry has columns {block.dtype.names}, the daemon "
+                                 f"described {self.writer.dtype.names}")
+        seq = block["seq"].astype(np.int64)
+        expected = self.next_seq
+        back = np.flatnonzero(np.diff(seq) < 1)
+        if expected is not None and seq[0] < expected:
+            self._restarted(expected - 1, int(seq[0]))
+        if back.size:
+            self._restarted(int(seq[back[0]]), int(seq[back[0] + 1]))
+        if self.first_seq is None:
+            self.first_seq = int(seq[0])
+            self.writer.set_attrs(first_seq=self.first_seq)
+        end = self.first_seq + self.samples_expected
+        keep = seq < end
+        kept = seq if keep.all() else seq[keep]
+        gaps = find_gaps(expected, kept)
+        if kept.size:
+            lost = self.tracker.update(kept)
+            assert lost == sum(n for _, n in gaps), "gap records disagree with SequenceTracker"
+            self.next_seq = int(kept[-1]) + 1
+        if not keep.all():  # the span ends inside this block: samples missing at its end
+            assert self.next_seq is not None
+            if self.next_seq < end:
+                gaps.append((self.next_seq, end - self.next_seq))
+            self.next_seq = end
+        for first, count in gaps:
+            self.writer.add_gap(first, count)
+        self.writer.append(block if keep.all() else block[keep])
+        return self.done
+
+
+# ----------------------------------------------------------------------------- reader
+
+
+def _python(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode("utf-8", errors="replace")
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
+
+
+def _open(path: str | Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except FileNotFoundError:
+        raise RecordingError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise RecordingError(f"{path}: not a readable HDF5 recording ({exc})") from None
+
+
+def read(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
+    """The samples (structured array, telemetry dtype, SI units) and the file's attributes
+    (Python values; the ``*_json`` ones still JSON text)."""
+    with _open(path) as f:
+        if SAMPLES not in f:
+            raise RecordingError(f"{path}: no '{SAMPLES}' dataset: not a gripperd recording")
+        samples = f[SAMPLES][...]
+        attrs = {key: _python(value) for key, value in f.attrs.items()}
+    return samples, attrs
+
+
+def read_gaps(path: str | Path) -> np.ndarray:
+    """The gap records, int64 rows ``(first_missing_seq, count)``."""
+    with _open(path) as f:
+        return f[GAPS][...] if GAPS in f else np.zeros((0, 2), dtype=np.int64)
+
+
+def config_from_attrs(attrs: dict[str, Any]) -> Config:
+    """The daemon's validated configuration, rebuilt from ``config_json`` (``source_text``: the
+    recorded TOML text)."""
+    text = attrs.get("config_json")
+    data = json.loads(text) if isinstance(text, str) and text else None
+    if not isinstance(data, dict):
+        raise RecordingError("the recording carries no configuration (attribute config_json)")
+    try:
+        return Config.model_validate({**data, "source_text": _text(attrs.get("config_toml"))})
+    except ValueError as exc:  # pydantic's ValidationError is a ValueError
+        raise RecordingError(f"the recorded configuration does not validate here: "
+                             f"{str(exc).splitlines()[0]}") from None
+
+
+def load_config(path: str | Path) -> Config:
+    """The configuration the daemon ran with during the recording at ``path``."""
+    return config_from_attrs(read_attrs(path))
+
+
+def read_attrs(path: str | Path) -> dict[str, Any]:
+    """Only the attributes (no samples)."""
+    with _open(path) as f:
+        return {key: _python(value) for key, value in f.attrs.items()}
+
+
+def merged_toml(text: str) -> dict[str, Any]:
+    """The recorded TOML text as one table: the files of an ``extends`` chain, joined by
+    ``# ---- name`` lines (base first), merged key by key as config.load_config does."""
+    parts: list[list[str]] = [[]]
+    for line in text.splitlines():
+        if line.startswith(TOML_SEPARATOR):
+            parts.append([])
+        else:
+            parts[-1].append(line)
+    merged: dict[str, Any] = {}
+    for lines in parts:
+        merged = _merge(merged, tomllib.loads("\n".join(lines)))
+    merged.pop("extends", None)
+    return merged
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def operating_voltage_V(attrs: dict[str, Any]) -> float | None:
+    """``design.operating_voltage_V`` of the recorded configuration (TOML text first, then
+    config_json); None when neither has it."""
+    sources: list[Any] = []
+    with contextlib.suppress(tomllib.TOMLDecodeError):
+        sources.append(merged_toml(_text(attrs.get("config_toml"))))
+    with contextlib.suppress(json.JSONDecodeError):
+        sources.append(json.loads(_text(attrs.get("config_json")) or "null"))
+    for data in sources:
+        design = data.get("design") if isinstance(data, dict) else None
+        value = design.get("operating_voltage_V") if isinstance(design, dict) else None
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and \
+                math.isfinite(value):
+            return float(value)
+    return None
+
+
+def chunk_rows(rate_Hz: float) -> int:
+    """Rows per chunk for a sample rate: CHUNK_S of samples."""
+    return max(1, round(rate_Hz * CHUNK_S))
