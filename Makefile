@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean install-service
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -13,8 +13,7 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/gripperd design
-	$(BIN)/gripperd simulate step --plot demo-step.png
+	$(BIN)/python -m gripperd.demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
@@ -24,6 +23,11 @@ test: $(STAMP) lint
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
+
+# As root: the systemd service, its user, /etc/gripperd and /opt/gripperd/venv
+# (docs/bench-setup.md). `make install-service ARGS=--dry-run` shows what it would do.
+install-service:
+	bash scripts/install-service.sh $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache

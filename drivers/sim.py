@@ -91,8 +91,9 @@ from gripperd.physics import (
 NoiseProfile = Literal["paper", "worst_case", "none"]
 InterferometerTarget = Literal["sensing", "actuated"]
 
-NOISE_BLOCK = 4096
-"""Noise samples drawn per refill of each stream."""
+NOISE_BLOCK = 1024
+"""Noise samples drawn per refill of each stream (a power of 2; ~25 us for the three streams,
+small enough not to make the tick that refills miss its 50 us deadline)."""
 PHI_STEP_V = 0.005
 """Voltage step of the quasi-static contact-force table."""
 FREE_TABLE_SEGMENTS = 8192

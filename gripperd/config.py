@@ -189,7 +189,7 @@ class RtParams(_Frozen):
     """Real-time hardening of the loop thread (gripperd/rt.py); each step is reported."""
 
     enabled: bool = True
-    priority: Annotated[int, Field(ge=1, le=99)] = 80
+    priority: Annotated[int, Field(ge=1, le=90)] = 80  # the unit allows LimitRTPRIO=90
     cpu: Annotated[int, Field(ge=0)] | None = None
     lock_memory: bool = True
     dma_latency: bool = True

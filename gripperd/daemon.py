@@ -180,7 +180,10 @@ class Daemon:
             if cmd == "status":
                 return reply_ok(req.id, **self.status())
             if cmd == "stats":
-                return reply_ok(req.id, **self.stats())
+                reply = reply_ok(req.id, **self.stats())
+                if req.reset:
+                    self.reset_stats()
+                return reply
             if cmd == "describe":
                 return reply_ok(req.id, **self._describe)
             if cmd == "grip":
@@ -276,6 +279,15 @@ class Daemon:
             },
             "loop": self.loop_health(),
         }
+
+    def reset_stats(self) -> None:
+        """Start the loop-health histograms and late-tick counts afresh (benchmarks)."""
+        for h in (self.compute, self.housekeeping):
+            h.reset()
+        if self.clock is not None:
+            self.clock.lateness.reset()
+            self.clock.missed = 0
+        self.engine.late_ticks = 0
 
     def _drain_events(self, limit: int = 1) -> None:
         """Render up to ``limit`` supervisor events as log lines (~50 us each: one per chunk

@@ -44,6 +44,7 @@ class StatusRequest(_Request):
 
 class StatsRequest(_Request):
     cmd: Literal["stats"]
+    reset: bool = False  # start the histograms and counters afresh after this reply
 
 
 class DescribeRequest(_Request):
