@@ -67,6 +67,32 @@ def cmd_run(args: argparse.Namespace) -> int:
     return Daemon(cfg).serve(max_seconds=args.seconds)
 
 
+def cmd_latency_test(args: argparse.Namespace) -> int:
+    from gripperd import rt
+    from gripperd.latency import format_latency, run_latency_test
+
+    cfg = load_config(args.config)
+    h = rt.harden(cfg.rt.enabled, cfg.rt.priority, cfg.rt.cpu, cfg.rt.lock_memory,
+                  cfg.rt.dma_latency)
+    rt.freeze_gc(h)
+    try:
+        result = run_latency_test(args.seconds, cfg.loop.rate_Hz, cfg.loop.spin_margin_s,
+                                  prepare=lambda: dict(h.results))
+    finally:
+        h.close()
+    _emit(result, args.json, format_latency(result))
+    return 1 if result["failures"] else 0  # the bench's acceptance (docs/bench-setup.md)
+
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from gripperd.security import keygen
+
+    public, secret = keygen(args.dir, args.name)
+    print(f"public key  {public}  (give to the other side)")
+    print(f"secret key  {secret}  (mode 0600, keep here)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="gripperd", description="LQG force control of the FT-G100 microgripper bench.")
@@ -88,6 +114,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clock", choices=["host", "sim"], default=None,
                    help="override loop.clock: host (20 kHz real time, default of sim.toml) or "
                         "sim (unpaced lockstep, for tests)")
+
+    p = add("latency-test", cmd_latency_test,
+            "the bare 20 kHz paced loop (no plant): lateness histogram and figures")
+    p.add_argument("--seconds", type=float, default=10.0, help="how long (default 10 s)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+    p = sub.add_parser("keygen", help="write a CURVE key pair (NAME.key, NAME.key_secret)",
+                       description="write a CURVE key pair for tcp endpoints")
+    p.add_argument("--dir", type=Path, required=True, help="where to write the key files")
+    p.add_argument("--name", default="gripperd", help="file name stem (default: gripperd)")
+    p.set_defaults(func=cmd_keygen)
 
     p = add("design", cmd_design, "model, gains and closed-loop figures of the LQG design")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

@@ -29,6 +29,7 @@ from gripperd.messages import (
     decode_status,
     decode_telemetry,
 )
+from gripperd.security import make_curve_client
 
 _RESERVED = ("v", "id", "cmd")
 
@@ -58,7 +59,8 @@ class Client:
     """Command connection to gripperd: one request at a time, each with a timeout."""
 
     def __init__(self, endpoint: str, timeout_s: float = 1.0,
-                 context: zmq.Context | None = None):
+                 context: zmq.Context | None = None,
+                 curve: tuple[bytes, bytes, bytes] | None = None):
         if not (isinstance(timeout_s, (int, float)) and math.isfinite(timeout_s)
                 and timeout_s > 0):
             raise ValueError(f"timeout must be a positive number of seconds, not {timeout_s!r}")
@@ -67,6 +69,8 @@ class Client:
         self._ids = itertools.count(secrets.randbelow(1 << 30) + 1)
         self._sock = (context or zmq.Context.instance()).socket(zmq.DEALER)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if curve is not None:  # (server public, client public, client secret)
+            make_curve_client(self._sock, *curve)
         try:
             self._sock.connect(endpoint)
         except zmq.ZMQError:
@@ -169,10 +173,13 @@ class TelemetrySubscriber:
     """SUB socket on the daemon's telemetry PUB: telemetry blocks and status objects."""
 
     def __init__(self, endpoint: str, topics: tuple[bytes, ...] = (TOPIC_TELEMETRY, TOPIC_STATUS),
-                 context: zmq.Context | None = None, rcvhwm: int = 10_000):
+                 context: zmq.Context | None = None, rcvhwm: int = 10_000,
+                 curve: tuple[bytes, bytes, bytes] | None = None):
         self.endpoint = endpoint
         self._sock = (context or zmq.Context.instance()).socket(zmq.SUB)
         self._sock.setsockopt(zmq.LINGER, 0)
+        if curve is not None:
+            make_curve_client(self._sock, *curve)
         self._sock.setsockopt(zmq.RCVHWM, rcvhwm)
         for topic in topics:
             self._sock.setsockopt(zmq.SUBSCRIBE, topic)

@@ -205,6 +205,10 @@ class ApiParams(_Frozen):
     max_commands_per_poll: Annotated[int, Field(ge=1, le=100)] = 4
     telemetry_hwm: Annotated[int, Field(ge=10)] = 2000
     ipc_mode: Annotated[int, Field(ge=0, le=0o777)] = 0o660
+    # CURVE for tcp endpoints (required off loopback): the server's .key_secret file and the
+    # directory of the authorised clients' public .key files (`gripperd keygen`)
+    curve_secret_key_file: str | None = None
+    curve_clients_dir: str | None = None
 
     @field_validator("command_endpoint", "telemetry_endpoint")
     @classmethod

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -33,6 +34,8 @@ from gripperd.client import (
 )
 from gripperd.endpoints import (
     ENV_COMMAND,
+    ENV_CURVE_CLIENT,
+    ENV_CURVE_SERVER,
     ENV_TELEMETRY,
     client_command_endpoint,
     client_telemetry_endpoint,
@@ -206,9 +209,31 @@ def _print_json(obj: dict[str, Any]) -> None:
 # ----------------------------------------------------------------------------- commands
 
 
+def _curve(args: argparse.Namespace) -> tuple[bytes, bytes, bytes] | None:
+    """CURVE keys for a tcp endpoint: (server public, client public, client secret)."""
+    server = getattr(args, "curve_server_key", None) or os.environ.get(ENV_CURVE_SERVER)
+    client = getattr(args, "curve_client_key", None) or os.environ.get(ENV_CURVE_CLIENT)
+    if not server and not client:
+        return None
+    if not (server and client):
+        raise UsageError("CURVE needs both --curve-server-key and --curve-client-key")
+    from gripperd.security import KeyError_, load_public, load_secret
+
+    try:
+        public, secret = load_secret(client)
+        return load_public(server), public, secret
+    except KeyError_ as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _curve_kw(args: argparse.Namespace) -> dict[str, Any]:
+    curve = _curve(args)
+    return {"curve": curve} if curve is not None else {}
+
+
 def _client(args: argparse.Namespace) -> Client:
     try:
-        return Client(args.endpoint, timeout_s=args.timeout)
+        return Client(args.endpoint, timeout_s=args.timeout, curve=_curve(args))
     except zmq.ZMQError as exc:
         raise UsageError(f"cannot use command endpoint {args.endpoint!r}: {exc}") from None
 
@@ -373,7 +398,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     received = False
     try:
         try:
-            sub = TelemetrySubscriber(args.telemetry)
+            sub = TelemetrySubscriber(args.telemetry, **_curve_kw(args))
         except zmq.ZMQError as exc:
             raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
         with sub:
@@ -496,7 +521,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     rate = header.rate_Hz
     wait_s = args.telemetry_timeout or max(TELEMETRY_WAIT_S, args.timeout)
     try:
-        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,))
+        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
     except zmq.ZMQError as exc:
         raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
     progress = RecordProgress(sys.stdout, sys.stdout.isatty(), args.seconds, rate)
@@ -710,6 +735,10 @@ def _connection_options(p: argparse.ArgumentParser, suppress: bool) -> None:
                         "socket in its runtime directory)")
     p.add_argument("--timeout", type=_positive_float, default=default(1.0), metavar="SECONDS",
                    help="how long to wait for the daemon's answer (default: 1.0)")
+    p.add_argument("--curve-server-key", default=default(None), metavar="FILE",
+                   help=f"tcp with CURVE: the daemon's public .key file (or ${ENV_CURVE_SERVER})")
+    p.add_argument("--curve-client-key", default=default(None), metavar="FILE",
+                   help=f"tcp with CURVE: this client's .key_secret file (or ${ENV_CURVE_CLIENT})")
 
 
 def build_parser() -> argparse.ArgumentParser:

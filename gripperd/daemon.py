@@ -41,6 +41,8 @@ from gripperd.messages import (
 )
 from gripperd.report import design_report
 from gripperd.rt import Hardening, freeze_gc, harden
+from gripperd.sdnotify import Notifier
+from gripperd.security import KeyError_, LoopAuthenticator, load_secret, make_curve_server
 from gripperd.supervisor import CommandError, State, Supervisor
 from gripperd.telemetry import BASE_FIELDS, field_names
 
@@ -56,14 +58,15 @@ def _endpoint_path(endpoint: str) -> Path | None:
     return Path(endpoint[len("ipc://"):]) if endpoint.startswith("ipc://") else None
 
 
-def check_endpoint(endpoint: str) -> None:
-    """Refuse a tcp endpoint reachable from the network (CURVE keys are required there)."""
-    if endpoint.startswith("tcp://"):
+def check_endpoint(endpoint: str, curve: bool) -> None:
+    """Refuse a tcp endpoint reachable from the network unless CURVE keys are configured."""
+    if endpoint.startswith("tcp://") and not curve:
         host = urlsplit(endpoint).hostname or ""
         if host not in LOOPBACK:
             raise ConfigError(
-                f"endpoint {endpoint}: tcp on a non-loopback address needs CURVE keys, which "
-                "are not configured; use ipc:// or tcp://127.0.0.1:PORT")
+                f"endpoint {endpoint}: tcp on a non-loopback address needs CURVE keys "
+                "(api.curve_secret_key_file, api.curve_clients_dir; `gripperd keygen`); "
+                "use ipc:// or tcp://127.0.0.1:PORT")
 
 
 def build_sim_rig(cfg: Config, spin_margin_s: float) -> tuple[Rig, HostClock]:
@@ -95,9 +98,11 @@ class Counters:
 class Daemon:
     """The loop process: engine, sockets, supervisor commands, status and logs."""
 
-    def __init__(self, cfg: Config, rig: Rig | None = None, clock: HostClock | None = None):
+    def __init__(self, cfg: Config, rig: Rig | None = None, clock: HostClock | None = None,
+                 notifier: Notifier | None = None):
         self.cfg = cfg
         self.log = log.get()
+        self.notifier = notifier if notifier is not None else Notifier.from_env(unset=True)
         if rig is None:
             if cfg.loop.clock == "sim":  # unpaced lockstep (tests): as fast as the CPU goes
                 from drivers.sim import SimRig
@@ -118,13 +123,28 @@ class Daemon:
         self.hardening = Hardening()
         self.cmd_endpoint = cfg.api.command_endpoint or default_command_endpoint()
         self.tlm_endpoint = cfg.api.telemetry_endpoint or default_telemetry_endpoint()
+        api = cfg.api
+        curve = api.curve_secret_key_file is not None
+        if curve != (api.curve_clients_dir is not None):
+            raise ConfigError("api.curve_secret_key_file and api.curve_clients_dir go together")
         for ep in (self.cmd_endpoint, self.tlm_endpoint):
-            check_endpoint(ep)
+            check_endpoint(ep, curve)
         self.ctx = zmq.Context()
+        self.auth: LoopAuthenticator | None = None
         self.router = self.ctx.socket(zmq.ROUTER)
         self.pub = self.ctx.socket(zmq.PUB)
-        for s in (self.router, self.pub):
-            s.setsockopt(zmq.LINGER, 0)
+        if curve:
+            try:
+                public, secret = load_secret(api.curve_secret_key_file)
+                self.auth = LoopAuthenticator(self.ctx, api.curve_clients_dir)
+            except KeyError_ as exc:
+                self.ctx.destroy(0)
+                raise ConfigError(str(exc)) from None
+            self.auth.start()
+            for sock in (self.router, self.pub):
+                make_curve_server(sock, public, secret)
+        for sock in (self.router, self.pub):
+            sock.setsockopt(zmq.LINGER, 0)
         self.router.setsockopt(zmq.ROUTER_MANDATORY, 0)
         self.router.setsockopt(zmq.RCVHWM, 100)
         self.pub.setsockopt(zmq.SNDHWM, cfg.api.telemetry_hwm)
@@ -132,6 +152,8 @@ class Daemon:
         self._bind(self.pub, self.tlm_endpoint)
         self.poller = zmq.Poller()
         self.poller.register(self.router, zmq.POLLIN)
+        if self.auth is not None:
+            self.poller.register(self.auth.zap_socket, zmq.POLLIN)
 
     # ------------------------------------------------------------------ sockets
     def _bind(self, sock: zmq.Socket, endpoint: str) -> None:
@@ -155,8 +177,14 @@ class Daemon:
             self.counters.telemetry_dropped += 1
 
     def _poll_commands(self) -> None:
-        if not self.poller.poll(0):
+        ready = self.poller.poll(0)
+        if not ready:
             return
+        auth = self.auth
+        if auth is not None and any(sock is auth.zap_socket for sock, _ in ready):
+            auth.handle_ready()
+            while auth.denials:
+                self.log.warning("CURVE handshake refused", reason=auth.denials.pop())
         for _ in range(self.cfg.api.max_commands_per_poll):
             try:
                 frames = self.router.recv_multipart(zmq.NOBLOCK, copy=True)
@@ -274,11 +302,20 @@ class Daemon:
             "housekeeping": self.housekeeping.summary(),
             "counters": vars(self.counters) | {
                 "driver_errors": self.engine.driver_errors,
+                "curve_accepted": self.auth.accepted if self.auth else 0,
+                "curve_denied": self.auth.denied if self.auth else 0,
                 "safety_clamped": self.sup.clamped,
                 "safety_slewed": self.sup.slewed,
             },
             "loop": self.loop_health(),
         }
+
+    def _notify_status(self) -> str:
+        """The one-line STATUS= for systemd: state and loop health."""
+        sup = self.sup
+        rt = "DEGRADED" if self.hardening.degraded else "ok"
+        return (f"{State(sup.state).name} F_ref={sup.reference * 1e6:.2f}uN "
+                f"V={sup.v_cmd:.2f}V late={self.engine.late_ticks} rt={rt}")
 
     def reset_stats(self) -> None:
         """Start the loop-health histograms and late-tick counts afresh (benchmarks)."""
@@ -327,6 +364,7 @@ class Daemon:
         deadline = None if max_seconds is None else time.monotonic() + max_seconds
         now = time.monotonic_ns
         chunks = 0
+        notifier = self.notifier
         pending: dict[str, Any] | None = None
         stopping_since: float | None = None
         # everything is allocated by now: freeze it and stop the collector, so that no collection
@@ -340,6 +378,10 @@ class Daemon:
                 engine.run(chunk, compute=self.compute)
                 t0 = now()
                 chunks += 1
+                if chunks == 1:  # the loop runs: READY=1, before the first watchdog ping
+                    notifier.ready(self._notify_status())
+                # the watchdog is pinged by the loop itself: a stalled loop stops the pings
+                notifier.watchdog_if_due(t0)
                 self._poll_commands()
                 # the status topic costs ~40 us: built at one chunk boundary, sent at the next
                 phase = chunks % status_every
@@ -352,12 +394,14 @@ class Daemon:
                     pending = None
                 if self.sup.events:
                     self._drain_events()
+                    notifier.status(self._notify_status())
                 if deadline is not None and time.monotonic() >= deadline:
                     self.stop_requested = True
                 if self.stop_requested:
                     if stopping_since is None:
                         stopping_since = time.monotonic()
                         self.log.info("stopping: ramping the actuator to 0 V")
+                        notifier.stopping("ramping the actuator to 0 V")
                         if self.sup.state not in (State.IDLE, State.ESTOP, State.FAULT):
                             self.sup.cmd_release()
                     idle = self.sup.state in (State.IDLE, State.ESTOP, State.FAULT)
@@ -379,11 +423,14 @@ class Daemon:
         self._drain_events(limit=len(self.sup.events))
         self.log.info("stopped", **self.loop_health())
         self.hardening.close()
+        self.notifier.close()
         for ep in (self.cmd_endpoint, self.tlm_endpoint):
             path = _endpoint_path(ep)
             if path is not None:
                 with contextlib.suppress(OSError):
                     path.unlink()
+        if self.auth is not None:
+            self.auth.stop()
         self.router.close(0)
         self.pub.close(0)
         self.ctx.term()

@@ -2,8 +2,9 @@
 
 The runtime directory is systemd's ``$RUNTIME_DIRECTORY`` when run as the service, else
 ``$XDG_RUNTIME_DIR/gripperd``, else ``/tmp/gripperd-<uid>``.  ``gripperctl`` computes the same
-defaults, so both sides agree without configuration; ``GRIPPERD_ENDPOINT`` and
-``GRIPPERD_TELEMETRY`` override them for the client.
+defaults, so both sides agree without configuration, and falls back to the service's
+``/run/gripperd`` when only that socket exists; ``GRIPPERD_ENDPOINT`` and ``GRIPPERD_TELEMETRY``
+override them for the client.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from pathlib import Path
 
 ENV_COMMAND = "GRIPPERD_ENDPOINT"
 ENV_TELEMETRY = "GRIPPERD_TELEMETRY"
+ENV_CURVE_SERVER = "GRIPPERD_CURVE_SERVER_KEY"
+ENV_CURVE_CLIENT = "GRIPPERD_CURVE_CLIENT_KEY"
+SERVICE_RUNTIME = Path("/run/gripperd")  # RuntimeDirectory= of systemd/gripperd.service
 
 
 def runtime_dir() -> Path:
@@ -31,9 +35,16 @@ def default_telemetry_endpoint() -> str:
     return f"ipc://{runtime_dir() / 'telemetry.sock'}"
 
 
+def _client_default(name: str) -> str:
+    """The caller's own runtime directory, else the service's when its socket is there."""
+    mine = runtime_dir() / name
+    service = SERVICE_RUNTIME / name
+    return f"ipc://{service if not mine.exists() and service.exists() else mine}"
+
+
 def client_command_endpoint(explicit: str | None = None) -> str:
-    return explicit or os.environ.get(ENV_COMMAND) or default_command_endpoint()
+    return explicit or os.environ.get(ENV_COMMAND) or _client_default("command.sock")
 
 
 def client_telemetry_endpoint(explicit: str | None = None) -> str:
-    return explicit or os.environ.get(ENV_TELEMETRY) or default_telemetry_endpoint()
+    return explicit or os.environ.get(ENV_TELEMETRY) or _client_default("telemetry.sock")
