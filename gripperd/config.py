@@ -14,6 +14,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from drivers.hwconfig import HardwareParams
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 DEFAULT_CONFIG = CONFIG_DIR / "sim.toml"
 
@@ -201,7 +203,7 @@ class ApiParams(_Frozen):
     command_endpoint: str | None = None  # None: ipc:// in the runtime directory
     telemetry_endpoint: str | None = None
     status_rate_Hz: Annotated[float, Field(ge=5.0, le=100.0)] = 10.0
-    poll_every_ticks: Annotated[int, Field(ge=1, le=200)] = 20
+    poll_every_ticks: Annotated[int, Field(ge=1, le=200)] = 10
     max_commands_per_poll: Annotated[int, Field(ge=1, le=100)] = 4
     telemetry_hwm: Annotated[int, Field(ge=10)] = 2000
     ipc_mode: Annotated[int, Field(ge=0, le=0o777)] = 0o660
@@ -236,6 +238,7 @@ class Config(_Frozen):
     loop: LoopParams
     api: ApiParams = ApiParams()
     rt: RtParams = RtParams()
+    hardware: HardwareParams | None = None
     source_text: str = Field(default="", exclude=True, repr=False)
 
     @model_validator(mode="after")

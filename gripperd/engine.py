@@ -54,7 +54,8 @@ class LoopEngine:
         read, write = rig.readout.read_vout, rig.amplifier.write_voltage
         ifm = rig.interferometer.read_displacement
         tick = sup.tick
-        buf, width, rows = tel.buf, tel.width, tel.rows
+        buf, rows = tel.buf, tel.rows
+        pack_into, row_size = tel.row.pack_into, tel.row.size
         s, n = self.comp.s, self.comp.n
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = period
@@ -89,12 +90,10 @@ class LoopEngine:
                         sup.fail(Fault.LATE_TICKS)
                 else:
                     self.consecutive_late = 0
-            base = fill * width
             # seq counts the samples published (no holes: a missing seq is a lost sample);
             # t_s is the clock's tick, so a skipped deadline shows as a jump in t_s
-            buf[base:base + 9] = (ticks0 + done - 1, k * period, sup.state, vout,
-                                  sup.force_meas, sup.force_est, f_ifm, sup.reference, v)
-            buf[base + 9:base + width] = s[:n]
+            pack_into(buf, fill * row_size, ticks0 + done - 1, k * period, sup.state, vout,
+                      sup.force_meas, sup.force_est, f_ifm, sup.reference, v, *s[:n])
             fill += 1
             if fill == rows:
                 tel.fill = fill

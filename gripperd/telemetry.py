@@ -1,14 +1,15 @@
 """Telemetry samples: one row per tick, float64 columns, in preallocated blocks.
 
-The loop writes each row into a preallocated flat list with two slice assignments (a tuple of the
-scalars, then the state estimate: ~0.4 us, a quarter of per-element ``array('d')`` stores); a
-finished block is packed once into float64 and handed to a sink as a numpy structured array with
-the dtype below (little-endian float64 throughout, ``seq`` an exact integer in float64).
+The loop packs each row straight into a preallocated bytearray with one precompiled
+``struct.pack_into`` (~0.9 us, no per-block packing: turning a 2600-float list into float64 at
+the end of a block costs 25-75 us, enough to make that tick miss its deadline); a finished
+block is handed to a sink as a numpy structured array with the dtype below (little-endian
+float64 throughout, ``seq`` an exact integer in float64).
 """
 
 from __future__ import annotations
 
-from array import array
+import struct
 from collections.abc import Callable
 
 import numpy as np
@@ -41,7 +42,8 @@ class TelemetryBuffer:
         self.rows = rows
         self.width = len(field_names(n_states))
         self.dtype = block_dtype(n_states)
-        self.buf: list[float] = [0.0] * (rows * self.width)
+        self.row = struct.Struct(f"<{self.width}d")
+        self.buf = bytearray(self.row.size * rows)
         self.fill = 0
         self.sink = sink
         self.blocks = 0
@@ -49,7 +51,7 @@ class TelemetryBuffer:
     def emit(self) -> None:
         """Hand the filled part over (a copy) and start a new block."""
         if self.fill and self.sink is not None:
-            packed = array("d", self.buf[: self.fill * self.width])
-            self.sink(np.frombuffer(packed, dtype=self.dtype))
+            self.sink(np.frombuffer(bytes(self.buf[: self.fill * self.row.size]),
+                                    dtype=self.dtype))
         self.blocks += 1
         self.fill = 0
