@@ -40,12 +40,14 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from gripperd.scenarios import SCENARIOS, run_scenario
+    from gripperd.scenarios import SCENARIOS
+    from gripperd.studies import STUDIES
 
-    if args.scenario not in SCENARIOS:
-        raise UsageError(f"unknown scenario {args.scenario!r}; choose from {', '.join(SCENARIOS)}")
+    every = {**SCENARIOS, **STUDIES}
+    if args.scenario not in every:
+        raise UsageError(f"unknown scenario {args.scenario!r}; choose from {', '.join(every)}")
     cfg = load_config(args.config)
-    result = run_scenario(args.scenario, cfg, seed=args.seed, plot=args.plot)
+    result = every[args.scenario](cfg, args.seed, args.plot)
     _emit(result.summary, args.json, result.text)
     return 0
 
@@ -131,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("simulate", cmd_simulate,
             "run a scenario through the loop engine, lockstep with the simulated rig")
-    p.add_argument("scenario", help="step | noise | static")
+    p.add_argument("scenario", help="step | noise | static | robustness (and identify)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: config sim.seed)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",

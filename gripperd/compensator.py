@@ -66,8 +66,7 @@ class LqgCompensator:
         exec(compile(self.source, "<lqg-tick>", "exec"), namespace)  # noqa: S102 - generated here
         self.update: Callable[[float, float], float] = namespace["update"]  # type: ignore[assignment]
         self.predict: Callable[[float], None] = namespace["predict"]  # type: ignore[assignment]
-        n_ss = np.linalg.solve(np.eye(n) - A, d.model.B).ravel()
-        self._steady_per_volt = [float(v) for v in n_ss]
+        self._steady_per_volt = [float(v) for v in d.steady_state_per_volt]
 
     @property
     def force_estimate(self) -> float:

@@ -124,6 +124,10 @@ class DesignParams(_Frozen):
     # How the model input u becomes a voltage (gripperd/actuation.py): "static" inverts the
     # nonlinear static contact model, "quadratic" only eq 1, "none" is V = V0 + u (the paper's).
     input_linearisation: Literal["static", "quadratic", "none"] = "static"
+    # "disturbance_observer": the estimator also estimates a constant input disturbance and the
+    # control law cancels it (offset-free, beyond the paper); "none": the paper's LQG
+    offset_free: Literal["none", "disturbance_observer"] = "none"
+    disturbance_variance_V2: Positive = 1e-4  # random-walk variance per sample of d (tuning)
 
 
 class LimitParams(_Frozen):

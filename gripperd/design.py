@@ -91,7 +91,8 @@ class Design:
     P_post: np.ndarray
     optimal_M: np.ndarray
     Rv: float  # measurement noise variance, V^2
-    Qw: np.ndarray  # process noise covariance, B B^T var(v_input)
+    Qw: np.ndarray  # process noise covariance (B B^T var(v_input), + the disturbance's)
+    steady_state_per_volt: np.ndarray  # x at rest under a constant input of 1 V (d = 0)
     closed_loop: StepFigures = field(compare=False)
 
     @property
@@ -132,31 +133,62 @@ def closed_loop_step(model: StateSpace, Kc: np.ndarray, Lc: float, reference_N: 
     return np.arange(ticks) * model.dt, force, volts
 
 
+def with_input_disturbance(model: StateSpace) -> StateSpace:
+    """Augment with a constant input disturbance d (one integrating state): x+ = A x + B (u + d).
+
+    The estimator then estimates d and the control law subtracts it: offset-free tracking of
+    the measured force for any constant input-referred error (plant gain, ball, offsets).
+    """
+    n = model.A.shape[0]
+    A = np.zeros((n + 1, n + 1))
+    A[:n, :n] = model.A
+    A[:n, n:] = model.B
+    A[n, n] = 1.0
+    B = np.vstack([model.B, [[0.0]]])
+    C = np.hstack([model.C, [[0.0]]])
+    return StateSpace(A, B, C, model.dt)
+
+
 def design(cfg: Config, reference_N: float = 10e-6) -> Design:
-    """The paper's LQG design from a configuration."""
+    """The LQG design from a configuration: the paper's, with an optional transport delay and
+    an optional disturbance observer (``design.offset_free``)."""
     base, source = design_model(cfg)
-    model = with_input_delay(base, cfg.design.transport_delay_samples)
-    n, n0 = model.A.shape[0], base.A.shape[0]
+    plant = with_input_delay(base, cfg.design.transport_delay_samples)
+    n_p, n0 = plant.A.shape[0], base.A.shape[0]
     Q0, R = weights(cfg)
-    Q = np.zeros((n, n))
+    Q = np.zeros((n_p, n_p))
     Q[:n0, :n0] = Q0
-    Kc, _, _ = control.dlqr(model.A, model.B, Q, R)
-    Kc = np.asarray(Kc).reshape(1, n)
-    Lc = prefilter(model, Kc)
+    Kc, _, _ = control.dlqr(plant.A, plant.B, Q, R)
+    Kc = np.asarray(Kc).reshape(1, n_p)
+    Lc = prefilter(plant, Kc)
+    steady = np.linalg.solve(np.eye(n_p) - plant.A, plant.B).ravel()
+
+    # process noise w = B v_input enters with the plant input, i.e. before the delay line
+    G = np.vstack([base.B, np.zeros((n_p - n0, 1))])
+    noise_var = [cfg.noise.input_variance_V2]
+    model = plant
+    offset_free = cfg.design.offset_free == "disturbance_observer"
+    if offset_free:
+        model = with_input_disturbance(plant)
+        G = np.block([[G, np.zeros((n_p, 1))], [np.zeros((1, 1)), np.ones((1, 1))]])
+        noise_var.append(cfg.design.disturbance_variance_V2)
+        Kc = np.hstack([Kc, [[1.0]]])  # u = -Kc x - d + Lc r
+        steady = np.append(steady, 0.0)
+        source += ", with an input-disturbance observer (offset-free)"
+    n = model.A.shape[0]
 
     S_n = cfg.sensing.sensitivity_N_per_V
     Cy = model.C / S_n
     Rv = cfg.noise.measurement_variance_V2
-    # process noise w = B v_input enters with the plant input, i.e. before the delay line
-    G = np.vstack([base.B, np.zeros((n - n0, 1))]) if n > n0 else model.B
-    Qw = G @ G.T * cfg.noise.input_variance_V2
-    _, P_opt, _ = control.dlqe(model.A, G, Cy, np.array([[cfg.noise.input_variance_V2]]),
-                               np.array([[Rv]]))
+    QN = np.diag(noise_var)
+    Qw = G @ QN @ G.T
+    _, P_opt, _ = control.dlqe(model.A, G, Cy, QN, np.array([[Rv]]))
     P_opt = np.asarray(P_opt)
     M_opt = P_opt @ Cy.T / float((Cy @ P_opt @ Cy.T)[0, 0] + Rv)
     if cfg.design.kalman == "paper":
         if n != n0:
-            raise ValueError("the paper's printed Kalman gain has no delay states; use 'dare'")
+            raise ValueError("the paper's printed Kalman gain has no delay or disturbance "
+                             "states; use kalman = 'dare'")
         M = np.asarray(cfg.design.paper_kalman_gain, dtype=float).reshape(n, 1)
         source_k = "paper's printed Ke (preset)"
     else:
@@ -171,4 +203,4 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
                   operating_voltage_V=cfg.design.operating_voltage_V, sensitivity_N_per_V=S_n,
                   Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
                   kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
-                  closed_loop=figures, Rv=Rv, Qw=Qw)
+                  closed_loop=figures, Rv=Rv, Qw=Qw, steady_state_per_volt=steady)

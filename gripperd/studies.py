@@ -1,0 +1,115 @@
+"""Studies beyond the paper, on the simulated rig: `gripperd simulate robustness`.
+
+The paper's LQG has no integral action, so any difference between the plant and its model leaves
+a static force error.  The offset-free design (``design.offset_free = "disturbance_observer"``)
+adds one integrating state to the Kalman filter, a constant input disturbance d, and subtracts
+its estimate in the control law: u = -Kc x - d + Lc r.  The estimator is fed the voltage actually
+applied, so d cannot wind up against the voltage limits (the anti-windup is structural).  The
+reference is ramped (``limits.force_ramp_N_per_s``) so the integrator can follow the transient.
+
+The table runs the same 10 µN step (the `step` scenario) for both designs under each mismatch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gripperd.config import Config
+from gripperd.scenarios import ScenarioResult, run_scenario
+
+MISMATCHES: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("nominal", {}),
+    ("plant gain x0.7", {"gain_factor": 0.7}),
+    ("plant gain x1.3", {"gain_factor": 1.3}),
+    ("ball stiffness x0.5", {"ball_stiffness_factor": 0.5}),
+    ("ball stiffness x2", {"ball_stiffness_factor": 2.0}),
+    ("sensor offset drift 1 uN/s", {"sensor_offset_drift_N_per_s": 1e-6}),
+    ("worst-case noise", {"noise_profile": "worst_case"}),
+)
+
+OFFSET_FREE = {"offset_free": "disturbance_observer", "disturbance_variance_V2": 4e-4}
+OFFSET_FREE_RAMP_N_PER_S = 2.5e-3  # 10 uN in 4 ms
+
+FIGURES = ("force_error_mean_N", "overshoot_pct", "t95_ms", "v_dev_peak_V")
+
+
+def offset_free(cfg: Config) -> Config:
+    """The offset-free variant of a configuration (same model, weights and noise)."""
+    return cfg.model_copy(update={
+        "design": cfg.design.model_copy(update=OFFSET_FREE),
+        "limits": cfg.limits.model_copy(update={"force_ramp_N_per_s": OFFSET_FREE_RAMP_N_PER_S}),
+    })
+
+
+def _mismatched(cfg: Config, sim: dict[str, Any]) -> Config:
+    return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=sim)})
+
+
+def study_robustness(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
+    designs = {"paper": cfg, "offset_free": offset_free(cfg)}
+    rows = []
+    ticks = 0
+    for name, sim in MISMATCHES:
+        row: dict[str, Any] = {"case": name}
+        for label, base in designs.items():
+            s = run_scenario("step", _mismatched(base, sim), seed=seed).summary
+            ticks += s["ticks"]
+            row[label] = {k: s[k] for k in FIGURES}
+        rows.append(row)
+    limits_V = cfg.limits.voltage_max_V
+    for row in rows:
+        f = row["offset_free"]
+        row["offset_free_meets"] = bool(
+            abs(f["force_error_mean_N"]) <= 0.01 * 10e-6 and f["overshoot_pct"] <= 2.0
+            and f["t95_ms"] <= 8.0 and cfg.design.operating_voltage_V + f["v_dev_peak_V"]
+            <= limits_V)
+    summary = {"rows": rows, "ticks": ticks, "seed": seed,
+               "all_offset_free_met": all(r["offset_free_meets"] for r in rows)}
+
+    def cell(f: dict[str, float]) -> str:
+        return (f"{f['force_error_mean_N'] * 1e6:+7.3f} uN {f['overshoot_pct']:5.1f} % "
+                f"{f['t95_ms']:7.2f} ms {f['v_dev_peak_V']:5.2f} V")
+
+    lines = ["gripperd simulate robustness: 10 uN step, steady-state error / overshoot / t95 /"
+             " |dV| peak",
+             f"  {'case':<28} {'paper design':<38} {'offset-free design':<38} bounds met",
+             "  " + "-" * 118]
+    for r in rows:
+        lines.append(f"  {r['case']:<28} {cell(r['paper']):<38} {cell(r['offset_free']):<38} "
+                     f"{'yes' if r['offset_free_meets'] else 'NO'}")
+    lines.append("  bounds for the offset-free design: |error| <= 0.1 uN, overshoot <= 2 %, "
+                 "t95 <= 8 ms, voltage within limits")
+    text = "\n".join(lines)
+    if plot is not None:
+        _plot(rows, plot)
+        text += f"\n  plot           {plot}"
+    return ScenarioResult(summary, text, samples=np.zeros(0))
+
+
+def _plot(rows: list[dict[str, Any]], out: Path) -> None:
+    from gripperd.plots import plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), sharey=True)
+    names = [r["case"] for r in rows]
+    y = range(len(rows))
+    for ax, (key, scale, label) in zip(axes, (("force_error_mean_N", 1e6, "steady error [µN]"),
+                                              ("overshoot_pct", 1.0, "overshoot [%]"),
+                                              ("t95_ms", 1.0, "t95 [ms]")), strict=True):
+        ax.barh([i + 0.2 for i in y], [r["paper"][key] * scale for r in rows], 0.4,
+                label="paper design")
+        ax.barh([i - 0.2 for i in y], [r["offset_free"][key] * scale for r in rows], 0.4,
+                label="offset-free")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_yticks(list(y), names)
+    axes[2].set_xlim(0, 20)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+STUDIES = {"robustness": study_robustness}
