@@ -128,6 +128,10 @@ class DesignParams(_Frozen):
     # control law cancels it (offset-free, beyond the paper); "none": the paper's LQG
     offset_free: Literal["none", "disturbance_observer"] = "none"
     disturbance_variance_V2: Positive = 1e-4  # random-walk variance per sample of d (tuning)
+    # "contact": approach until the ball is felt, and grip at that voltage with the input map of
+    # the nonlinear model for that operating point (gain scheduling); "none": grip at V_in0
+    schedule: Literal["none", "contact"] = "none"
+    schedule_range_V: tuple[Positive, Positive] = (20.0, 130.0)  # maps every 1 V in between
 
 
 class LimitParams(_Frozen):
@@ -138,6 +142,8 @@ class LimitParams(_Frozen):
     force_max_N: Annotated[float, Field(gt=0.0, le=120e-6, allow_inf_nan=False)]
     approach_slew_V_per_s: Positive
     force_ramp_N_per_s: NonNegative  # 0: the reference steps (the paper's experiment)
+    contact_threshold_N: Positive = 1e-6  # scheduled approach: the ball is felt (filtered)
+    detect_slew_V_per_s: Positive = 500.0  # scheduled approach: slower, so the touch is gentle
 
 
 class ReadoutParams(_Frozen):

@@ -29,9 +29,11 @@ def _lit(x: float) -> str:
     return repr(float(x))
 
 
-def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain
+def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
+                    counts: list[int] | None = None
                     ) -> tuple[Callable[[float, float, float], float], list[int], str]:
-    """(step, counts, source): the fused GRIP tick for these pieces."""
+    """(step, counts, source): the fused GRIP tick for these pieces (``counts``, when given,
+    is shared: the steps of several operating points count into one list)."""
     d = comp.design
     A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
     Cy, M, Kc = d.Cy.ravel(), d.M.ravel(), d.Kc.ravel()
@@ -53,7 +55,7 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain
     if imap.kind == "none":
         lines.append(f"    v = {_lit(v0)} + u")
     else:
-        quad = [f"    r2 = {_lit(v0 * v0)} + {_lit(2 * v0)}*u",
+        quad = [f"    r2 = {_lit(v0 * v0)} + {_lit(1.0 / imap.q)}*u",
                 "    v = sqrt(r2) if r2 > 0.0 else 0.0"]
         if imap.kind == "static":
             last = len(imap._v_tab) - 1
@@ -90,7 +92,7 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain
     if imap.kind == "none":
         lines.append(f"    ue = v - {_lit(v0)}")
     else:
-        quad_eq = f"ue = (v*v - {_lit(v0 * v0)})*{_lit(1.0 / (2 * v0))}"
+        quad_eq = f"ue = (v*v - {_lit(v0 * v0)})*{_lit(imap.q)}"
         if imap.kind == "static":
             last = len(imap._u_tab) - 1
             lines += [
@@ -110,7 +112,7 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain
     lines += [f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'ue'])}" for i in range(n)]
     lines.append("    return v")
     source = "\n".join(lines) + "\n"
-    counts = [0, 0]
+    counts = counts if counts is not None else [0, 0]
     ns: dict[str, object] = {"s": comp.s, "counts": counts, "vt": imap._v_tab,
                              "ut": imap._u_tab, "sqrt": math.sqrt}
     exec(compile(source, "<grip-step>", "exec"), ns)  # noqa: S102 - generated here

@@ -25,6 +25,7 @@ class Fault(enum.IntEnum):
     LATE_TICKS = 5
     WATCHDOG = 6
     COMMAND_ABUSE = 7
+    NO_CONTACT = 8  # scheduled approach reached the top of its range without feeling the ball
 
 
 @dataclass

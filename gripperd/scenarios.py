@@ -136,7 +136,8 @@ def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> di
     f0 = float(g["reference_N"][0])
     target = float(g["reference_N"][-1])
     f_true = g["force_ifm_N"]
-    fig = step_figures(t, f_true, f0, target, g["voltage_cmd_V"] - cfg.design.operating_voltage_V)
+    # the voltage excursion from the operating point (V_in0, or the scheduled contact voltage)
+    fig = step_figures(t, f_true, f0, target, g["voltage_cmd_V"] - g["voltage_cmd_V"][0])
     steady = g[t >= 0.03]
     err_true = steady["force_ifm_N"] - steady["reference_N"]
     est_err = steady["force_est_N"] - steady["force_ifm_N"]
@@ -148,6 +149,7 @@ def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> di
     at_grip = expected_std_at(d, imap, v_grip)
     return {
         "reference_N": target,
+        "operating_voltage_V": float(g["voltage_cmd_V"][0]),
         "contact_force_N": f0,
         **fig.as_dict(),
         "force_error_mean_N": float(np.mean(err_true)),

@@ -112,4 +112,53 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
     plt.close(fig)
 
 
-STUDIES = {"robustness": study_robustness}
+BALLS_M = (60e-6, 65e-6, 70e-6, 75e-6, 80e-6, 85e-6, 90e-6, 95e-6)
+
+
+def scheduled(cfg: Config) -> Config:
+    """Gain scheduling: approach until contact, grip at that voltage with its own input map."""
+    return cfg.model_copy(update={"design": cfg.design.model_copy(update={"schedule": "contact"})})
+
+
+def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
+    """Balls of 60 to 95 um, so contact at different voltages, each gripped at 10 uN."""
+    from drivers.sim import SimRig
+
+    rows = []
+    for d in BALLS_M:
+        row: dict[str, Any] = {"ball_diameter_m": d}
+        ball = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"ball_diameter_m": d})})
+        row["contact_voltage_V"] = SimRig(ball, noise_profile="none").contact_voltage_V
+        for label, c in (("fixed", ball), ("scheduled", scheduled(ball))):
+            try:
+                s = run_scenario("step", c, seed=seed).summary
+                row[label] = {k: s[k] for k in (*FIGURES, "operating_voltage_V",
+                                                "estimate_error_max_N", "noise_reduction_pct")}
+            except RuntimeError as exc:  # e.g. the ball squeezed beyond F_max at 60 V
+                row[label] = {"failed": str(exc)}
+        s = row["scheduled"]
+        row["scheduled_meets"] = "failed" not in s and bool(
+            s["t95_ms"] <= 6.0 and s["overshoot_pct"] <= 2.0 and s["v_dev_peak_V"] <= 10.0
+            and abs(s["force_error_mean_N"]) <= 0.1e-6 and s["estimate_error_max_N"] <= 0.15e-6
+            and s["noise_reduction_pct"] >= 90.0)
+        rows.append(row)
+    summary = {"rows": rows, "seed": seed,
+               "all_scheduled_met": all(r["scheduled_meets"] for r in rows)}
+
+    def cell(f: dict[str, Any]) -> str:
+        if "failed" in f:
+            return f"failed: {f['failed'][:40]}"
+        return (f"{f['operating_voltage_V']:5.1f} V {f['force_error_mean_N'] * 1e6:+7.3f} uN "
+                f"{f['overshoot_pct']:4.1f} % {f['t95_ms']:6.2f} ms")
+
+    lines = ["gripperd simulate sweep: 10 uN on balls of 60-95 um (operating V, mean error,"
+             " overshoot, t95)",
+             f"  {'ball':>6} {'touch':>7}   {'fixed V_in0 = 60 V':<40} {'scheduled':<40} SPEC"]
+    for r in rows:
+        lines.append(f"  {r['ball_diameter_m'] * 1e6:4.0f}um {r['contact_voltage_V']:6.1f}V   "
+                     f"{cell(r['fixed']):<40} {cell(r['scheduled']):<40} "
+                     f"{'yes' if r['scheduled_meets'] else 'NO'}")
+    return ScenarioResult(summary, "\n".join(lines), samples=np.zeros(0))
+
+
+STUDIES = {"robustness": study_robustness, "sweep": study_sweep}

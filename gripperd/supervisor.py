@@ -17,7 +17,7 @@ import enum
 import math
 from collections import deque
 
-from gripperd.actuation import InputMap
+from gripperd.actuation import InputMap, StaticCurves
 from gripperd.compensator import LqgCompensator
 from gripperd.config import Config
 from gripperd.gripstep import build_grip_step
@@ -59,6 +59,24 @@ class Supervisor:
         self.input_map = InputMap(cfg)
         self._grip_step, self._step_counts, _ = build_grip_step(compensator, self.input_map,
                                                                 self.safety)
+        self.v_design = self.v0
+        # gain scheduling: one input map and fused step per volt over the range (built once)
+        self.schedule: dict[int, tuple[InputMap, object, list[int]]] = {}
+        self.detecting = cfg.design.schedule == "contact"
+        if self.detecting:
+            curves = StaticCurves(cfg)
+            lo, hi = cfg.design.schedule_range_V
+            for volts in range(math.ceil(lo), math.floor(hi) + 1):
+                imap = InputMap(cfg, float(volts), curves, points=2001)
+                step, _, _ = build_grip_step(compensator, imap, self.safety,
+                                             counts=self._step_counts)
+                self.schedule[volts] = (imap, step, self._step_counts)
+        self._detect = False
+        self.schedule_lo = float(min(self.schedule)) if self.schedule else 0.0
+        self.detect_step = cfg.limits.detect_slew_V_per_s * dt
+        self.contact_threshold = cfg.limits.contact_threshold_N
+        self.contact_voltage = math.nan
+        self._f_avg = 0.0
         self.s_n = cfg.sensing.sensitivity_N_per_V
         self.f_max = cfg.limits.force_max_N
         rms = math.sqrt(cfg.noise.measurement_variance_V2) * self.s_n
@@ -212,7 +230,30 @@ class Supervisor:
     def _start_approach(self, grip_after: bool) -> None:
         self.amp.enable()
         self._count, self._acc, self._grip_after = 0, 0.0, grip_after
+        self._detect = grip_after and self.detecting
+        if self._detect:
+            self._f_avg = 0.0
+            self.approach_target = float(max(self.schedule))
         self._to(_APPROACH, "approach" if grip_after else "move")
+
+    def _felt(self, v: float) -> None:
+        """The ball is felt at ``v``: estimate the touch, hold at the grid volt just above it and
+        use its map.  The filtered force crossed the threshold after the touch by the threshold's
+        worth of voltage plus the filter's lag (~20 samples of creeping)."""
+        self._detect = False
+        near = self.schedule[max(min(self.schedule), min(round(v), max(self.schedule)))][0]
+        gain = self.comp.design.model.dc_gain() * near.slope0  # N per V near the touch
+        touch = v - self.contact_threshold / gain - 20 * self.detect_step
+        self.contact_voltage = touch
+        # the first grid volt at or above the touch: a map whose touch lies below the real one
+        # would promise force where the jaw is still free (a static error the LQG keeps)
+        grid = max(min(self.schedule), min(math.ceil(touch), max(self.schedule)))
+        imap, step, counts = self.schedule[grid]
+        self.input_map, self._grip_step, self._step_counts = imap, step, counts
+        self.v0 = float(grid)
+        self.approach_target = float(grid)
+        self.events.append((self.tick_index, "APPROACH",
+                            f"ball felt at {v:.2f} V, touch ~{touch:.2f} V: grip at {grid} V"))
 
     # ------------------------------------------------------------------ the tick
     def tick(self, vout: float) -> float:
@@ -254,7 +295,20 @@ class Supervisor:
         if st == _APPROACH:
             v = self.v_cmd
             goal = self.approach_target
-            if v < goal:
+            if self._detect:  # scheduled: creep up until the ball is felt
+                self._f_avg += (fmeas - self._f_avg) * 0.05  # ~20-sample average
+                if self._f_avg > self.contact_threshold:
+                    self._felt(v)
+                    goal = self.approach_target
+                elif v >= goal:
+                    self._latch(_FAULT, Fault.NO_CONTACT, "no contact")
+                    return 0.0
+                else:  # fast to the start of the scheduled range, then slow
+                    step = self.approach_step if v < self.schedule_lo else self.detect_step
+                    v = min(goal, v + step)
+            if self._detect:
+                pass
+            elif v < goal:
                 v = min(goal, v + self.approach_step)
             elif v > goal:
                 v = max(goal, v - self.approach_step)
