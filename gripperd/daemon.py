@@ -275,7 +275,7 @@ class Daemon:
             "degraded": self.hardening.degraded,
         }
 
-    def status(self) -> dict[str, Any]:
+    def status(self, loop: dict[str, Any] | None = None) -> dict[str, Any]:
         sup = self.sup
         return {
             "state": State(sup.state).name,
@@ -289,7 +289,7 @@ class Daemon:
             "force_est_N": _num(sup.force_est),
             "voltage_V": sup.v_cmd,
             "amplifier_enabled": self.rig.amplifier.enabled,
-            "loop": self.loop_health(),
+            "loop": loop if loop is not None else self.loop_health(),
             "hardening": self.hardening.results,
             "version": __version__,
         }
@@ -366,6 +366,7 @@ class Daemon:
         chunks = 0
         notifier = self.notifier
         pending: dict[str, Any] | None = None
+        health: dict[str, Any] | None = None
         stopping_since: float | None = None
         # everything is allocated by now: freeze it and stop the collector, so that no collection
         # pause ever lands in the loop (a full collection here takes ~50 ms)
@@ -383,11 +384,15 @@ class Daemon:
                 # the watchdog is pinged by the loop itself: a stalled loop stops the pings
                 notifier.watchdog_if_due(t0)
                 self._poll_commands()
-                # the status topic costs ~40 us: built at one chunk boundary, sent at the next
+                # the status topic costs ~60 us in all: loop health, the object and its JSON
+                # are made at three successive chunk boundaries, so no tick carries it all
                 phase = chunks % status_every
                 if phase == 0:
-                    pending = self.status()
-                elif phase == 1 and pending is not None:
+                    health = self.loop_health()
+                elif phase == 1 and health is not None:
+                    pending = self.status(health)
+                    health = None
+                elif phase == 2 and pending is not None:
                     with contextlib.suppress(zmq.Again):
                         self.pub.send(encode_status(pending), zmq.NOBLOCK)
                         self.counters.status_sent += 1
