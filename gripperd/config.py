@@ -17,6 +17,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from drivers.hwconfig import HardwareParams
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+if not (CONFIG_DIR / "sim.toml").exists():  # an installed package: the service's copy
+    CONFIG_DIR = Path("/etc/gripperd")
 DEFAULT_CONFIG = CONFIG_DIR / "sim.toml"
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]

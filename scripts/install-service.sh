@@ -131,12 +131,13 @@ install_file "$SRC/docs/bench-setup.md" "$PREFIX/docs/bench-setup.md"
 # --- configuration --------------------------------------------------------------------------
 [[ -d $ETC ]] || run install -d -m 0755 -o root -g root "$ETC"
 install_file "$SRC/config/paper.toml" "$ETC/paper.toml" keep
+# sim.toml too: the simulated rig, and the default of the command line (gripperd design, ...)
+install_file "$SRC/config/sim.toml" "$ETC/sim.toml" keep
 if [[ -f $SRC/config/rig.toml ]]; then
     install_file "$SRC/config/rig.toml" "$ETC/rig.toml" keep
 else
     warn "no config/rig.toml in $SRC: installing sim.toml; $ETC/rig.toml extends it, so the" \
          "service runs the SIMULATED rig until you write the bench's rig.toml"
-    install_file "$SRC/config/sim.toml" "$ETC/sim.toml" keep
     if [[ -f $ETC/rig.toml ]]; then
         say "$ETC/rig.toml exists: kept"
     else
