@@ -110,7 +110,8 @@ def test_with_a_rig_config_it_installs_rig_and_paper(tmp_path):
         assert planned_or_done(p, f"{src}/config/{name} /etc/gripperd/{name}",
                                f"/etc/gripperd/{name} is up to date",
                                f"/etc/gripperd/{name} differs"), name
-    assert not any("sim.toml" in c for c in commands(p))
+    # sim.toml goes along as the command line's default, but the service runs rig.toml
+    assert any("sim.toml" in c for c in commands(p))
 
 
 def test_without_a_rig_config_it_falls_back_to_sim_with_a_warning(tmp_path):
