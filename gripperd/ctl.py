@@ -688,6 +688,41 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ----------------------------------------------------------------------------- identify
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    from gripperd.identification_run import ExperimentError, format_run, identify_on_daemon
+    from gripperd.identify import IdentificationError, proposal_toml
+
+    step = _value(parse_voltage, args.step)
+    if not (math.isfinite(step) and step > 0):
+        raise UsageError(f"--step must be a positive voltage, not {args.step!r}")
+    out = _writable(Path(args.out)) if args.out is not None else None
+    try:
+        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
+    except zmq.ZMQError as exc:
+        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    with sub, _client(args) as client:
+        try:
+            run = identify_on_daemon(client, sub, step_V=step, repeats=args.repeats,
+                                     telemetry_wait_s=max(TELEMETRY_WAIT_S, args.timeout))
+        except (ExperimentError, IdentificationError) as exc:
+            raise CommandFailed(str(exc)) from None
+    if out is not None:
+        try:
+            out.write_text(proposal_toml(run.result, run.cfg, run.context()))
+        except OSError as exc:
+            raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+    if args.json:
+        _print_json({**run.summary(), "proposal": None if out is None else str(out)})
+    else:
+        print(format_run(run))
+        if out is not None:
+            print(f"proposal ([published_model]) written to {out}")
+    return EXIT_OK
+
+
 # ----------------------------------------------------------------------------- parser
 
 
@@ -808,6 +843,20 @@ def build_parser() -> argparse.ArgumentParser:
                         "are computed on the same window")
     p.add_argument("--json", action="store_true",
                    help="one JSON object on stdout (plot path, window, closed-loop figures)")
+    p = add("identify", cmd_identify,
+            "identify the gripped ball's small-signal model in situ: grip, open-loop voltage "
+            "steps up from the grip voltage (the estimator running), least-squares output-error "
+            "fit of DC gain and modes, fit quality, and a [published_model] proposal; releases "
+            "at the end")
+    p.add_argument("--step", default="5", metavar="VOLTS",
+                   help="the voltage step, e.g. 5, 5V or 5000mV (default: 5 V; the paper used "
+                        "10 V, whose open-loop down-step overshoots below zero force, i.e. "
+                        "would let go of the ball on the bench; the simulator uses 10 V)")
+    p.add_argument("--repeats", type=_positive_int, default=10, metavar="N",
+                   help="up/down step pairs, 40 ms per level (default: 10)")
+    p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
+                   help="write the fitted model as a [published_model] TOML fragment")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     return parser
 
 

@@ -289,10 +289,24 @@ def scenario_static(cfg: Config, seed: int | None, plot: Path | None) -> Scenari
     return _finish(b, summary, text, b.samples())
 
 
+def scenario_identify(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
+    """Issue 9: `gripperctl identify` on the simulated rig (repeated 10 V open-loop steps from
+    the grip voltage, OE fit), the fitted figures against the rig's true ones."""
+    from gripperd.identification_run import format_run, identify_in_simulation
+
+    run = identify_in_simulation(cfg, seed)
+    summary = {"seed": run.bench.rig.seed, **run.summary()}
+    text = format_run(run)
+    if plot is not None:
+        text += "\n  plot           not available for this scenario"
+    return _finish(run.bench, summary, text, run.bench.samples())
+
+
 SCENARIOS: dict[str, Callable[[Config, int | None, Path | None], ScenarioResult]] = {
     "step": scenario_step,
     "noise": scenario_noise,
     "static": scenario_static,
+    "identify": scenario_identify,
 }
 
 
