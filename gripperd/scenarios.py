@@ -4,6 +4,9 @@ simulated rig.
 - ``step``   tare, approach to V_in0, contact, a 10 uN grip, hold, release (Figs 14/15)
 - ``noise``  raw against Kalman-filtered force, static and after a 10 V step (Fig 11)
 - ``static`` actuated-arm tip displacement against voltage, 0-200 V, 40 points (Fig 4)
+- ``identify`` in-situ identification (repeated open-loop steps, output-error fit)
+
+(``gripperd/studies.py`` adds ``robustness`` and ``sweep``, beyond the paper.)
 
 Every figure is computed from the telemetry the engine recorded, the same columns a bench
 recording has (the interferometer force stands for the true force).
