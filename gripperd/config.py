@@ -273,11 +273,12 @@ class Config(_Frozen):
         return self
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``base`` key by key (tables recursively): how ``extends`` works."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = value
     return out
@@ -301,7 +302,7 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
     if not isinstance(parent, str):
         raise ConfigError(f"{path}: 'extends' must be a file name")
     base, base_text = _read_toml(path.parent / parent, (*chain, path))
-    return _merge(base, data), f"{base_text}\n# ---- {path.name}\n{text}"
+    return merge_tables(base, data), f"{base_text}\n# ---- {path.name}\n{text}"
 
 
 def load_config(path: str | Path | None = None) -> Config:

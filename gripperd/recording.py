@@ -36,7 +36,7 @@ import numpy as np
 
 from gripperd import telemetry
 from gripperd.client import SequenceTracker
-from gripperd.config import Config
+from gripperd.config import Config, merge_tables
 
 FORMAT = "gripperd-recording"
 FORMAT_VERSION = 1
@@ -424,19 +424,9 @@ def merged_toml(text: str) -> dict[str, Any]:
             parts[-1].append(line)
     merged: dict[str, Any] = {}
     for lines in parts:
-        merged = _merge(merged, tomllib.loads("\n".join(lines)))
+        merged = merge_tables(merged, tomllib.loads("\n".join(lines)))
     merged.pop("extends", None)
     return merged
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 def operating_voltage_V(attrs: dict[str, Any]) -> float | None:
