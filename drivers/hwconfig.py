@@ -1,10 +1,10 @@
 """The bench hardware configuration: the ``[hardware]`` table of config/rig.toml.
 
-Frozen pydantic models, unknown keys refused, SI units in the names.  What a model can check by
-itself is checked here at load (the MS3110 low-pass corner against the DAQ sample rate, the
-amplifier's own rating, an MDT69x's 150 V ceiling); what needs the rest of the configuration is
-``check_against(hw, cfg)`` (sample rate = loop rate, HV limit <= what the amplifier path may give,
-gain and S_n equal to the model's), which the bench rig calls before touching the hardware.
+Frozen pydantic models, unknown keys refused, SI units in the names.  Checked at load: the MS3110
+low-pass corner against the DAQ sample rate, the amplifier's own rating, an MDT69x's 150 V
+ceiling, and, as a field of ``Config``, the agreement with the rest of the configuration
+(``check_against``: sample rate = loop rate, ``limits.voltage_max_V`` <= the amplifier's rating,
+gain and S_n equal to the model's).  The bench rig checks again before touching the hardware.
 The HV limit is thus enforced at configuration, in the amplifier driver (drivers/hvamp.py) and
 in the DAQ firmware through the protocol's limits frame (docs/daq-protocol.md).
 """
@@ -12,9 +12,17 @@ in the DAQ firmware through the protocol's limits frame (docs/daq-protocol.md).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    GetCoreSchemaHandler,
+    ValidationInfo,
+    model_validator,
+)
+from pydantic_core import core_schema
 
 from drivers.ms3110 import Ms3110Calibration, MS3110Config
 
@@ -122,25 +130,49 @@ class HardwareParams(_Frozen):
             raise ValueError("an amplifier monitor needs daq.channels >= 2 (channel 1)")
         return self
 
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: GetCoreSchemaHandler
+                                     ) -> core_schema.CoreSchema:
+        """As a field of ``Config``, also check against the sibling tables validated before it
+        (loop, limits, amplifier, sensing, readout): the mismatch is a load-time error."""
 
-def check_against(hw: HardwareParams, cfg: Config) -> None:
-    """Raise ``ValueError`` naming every field where the hardware and the model disagree."""
+        def against_siblings(hw: HardwareParams, info: ValidationInfo) -> HardwareParams:
+            data = info.data or {}
+            if all(k in data for k in _SIBLINGS):
+                _check(hw, **{k: data[k] for k in _SIBLINGS})
+            return hw
+
+        return core_schema.with_info_after_validator_function(against_siblings, handler(source))
+
+
+_SIBLINGS = ("loop", "limits", "amplifier", "sensing", "readout")
+
+
+def _check(hw: HardwareParams, *, loop: Any, limits: Any, amplifier: Any, sensing: Any,
+           readout: Any) -> None:
     bad: list[str] = []
-    if not math.isclose(hw.daq.sample_rate_Hz, cfg.loop.rate_Hz):
+    if not math.isclose(hw.daq.sample_rate_Hz, loop.rate_Hz):
         bad.append(f"hardware.daq.sample_rate_Hz {hw.daq.sample_rate_Hz:g} != loop.rate_Hz "
-                   f"{cfg.loop.rate_Hz:g}")
-    v_max = cfg.limits.voltage_max_V
+                   f"{loop.rate_Hz:g}")
+    v_max = limits.voltage_max_V
     if v_max > hw.amplifier.rated_max_V:
         bad.append(f"limits.voltage_max_V {v_max:g} V exceeds hardware.amplifier.rated_max_V "
                    f"{hw.amplifier.rated_max_V:g} V")
-    if not math.isclose(hw.amplifier.gain_V_per_V, cfg.amplifier.gain_V_per_V):
+    if not math.isclose(hw.amplifier.gain_V_per_V, amplifier.gain_V_per_V):
         bad.append(f"hardware.amplifier.gain_V_per_V {hw.amplifier.gain_V_per_V:g} != "
-                   f"amplifier.gain_V_per_V {cfg.amplifier.gain_V_per_V:g} (the model's)")
+                   f"amplifier.gain_V_per_V {amplifier.gain_V_per_V:g} (the model's)")
     s_n = hw.ms3110.calibration.sensitivity_N_per_V
-    if not math.isclose(s_n, cfg.sensing.sensitivity_N_per_V, rel_tol=1e-9):
+    if not math.isclose(s_n, sensing.sensitivity_N_per_V, rel_tol=1e-9):
         bad.append(f"hardware.ms3110.calibration.sensitivity_N_per_V {s_n:g} != "
-                   f"sensing.sensitivity_N_per_V {cfg.sensing.sensitivity_N_per_V:g}")
-    if not cfg.readout.adc_min_V < hw.ms3110.calibration.offset_V < cfg.readout.adc_max_V:
+                   f"sensing.sensitivity_N_per_V {sensing.sensitivity_N_per_V:g}")
+    if not readout.adc_min_V < hw.ms3110.calibration.offset_V < readout.adc_max_V:
         bad.append("hardware.ms3110.calibration.offset_V lies outside the readout ADC range")
     if bad:
         raise ValueError("; ".join(bad))
+
+
+def check_against(hw: HardwareParams, cfg: Config) -> None:
+    """Raise ``ValueError`` naming every field where the hardware and the model disagree
+    (also run when a configuration file is loaded)."""
+    _check(hw, loop=cfg.loop, limits=cfg.limits, amplifier=cfg.amplifier, sensing=cfg.sensing,
+           readout=cfg.readout)

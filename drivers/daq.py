@@ -1,0 +1,871 @@
+"""The bench DAQ over USB serial (pyserial): the loop's clock, its force readout, its HV output.
+
+A USB-serial DAQ cannot give a per-sample round trip inside 50 us, so (DEVICES.md, decisions):
+
+* the DAQ streams hardware-timed samples in DATA frames of a few samples and **paces the loop**:
+  ``DeviceClock.wait`` returns when sample k has arrived, reading a whole block (one ``read`` of
+  everything waiting, never a syscall per sample) when its buffer is empty;
+* every output the loop writes is tagged with the sample index it answers; the firmware applies
+  it a fixed number of samples later and echoes, in each DATA frame, the tag of the last output
+  it applied and the sample at which it did.  ``SerialDaq.measure_delay`` reads that echo at
+  start: **transport delay** d = applied index - tag, in samples (0 = the ideal lockstep: the
+  output written at tick k drives [k, k+1)).  The design must model exactly d delay states;
+* the firmware owns a **watchdog**: no host frame for ``watchdog_ms`` -> amplifier input 0 V,
+  HV disarmed, STATUS frame.  The host writes one OUTPUT frame per block (all the block's
+  outputs) before it blocks for the next one, and heartbeats when it has nothing else to send.
+
+Lost samples are gaps in the free-running sample counter (``first_idx`` of DATA frames); the
+clock's index jumps over them (like a skipped host-clock tick).  ``lateness_s`` is how late the
+current sample is handled: now minus its due time, the earliest observed arrival of its frame
+(a leaky minimum of arrival time - sample index x period, so clock drift is followed) plus one
+period per sample before it in the frame.  0 while the host keeps up; a stall, a USB hiccup or
+a backlog in the OS buffer all show as lateness.  No sample for ``stall_timeout_s`` raises
+``DriverError``.  (Against the emulator's host-paced lockstep mode, flagged in its ID frame, the
+clock reports ``lockstep`` and only the backlog.)  A disconnect (``SerialException``/EIO) raises
+``DriverError`` with HV forced off on the host side (the firmware disarms by its watchdog); the
+following ``wait`` calls reconnect with exponential backoff, re-identify, re-configure, re-send
+the limits, restart the stream and re-measure the delay (a different delay is fatal: the design
+no longer matches).  Everything runs in the caller's thread: no reader thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
+
+import serial
+
+from drivers import daq_protocol as dp
+from drivers.daq_protocol import CODE_MAX, CODE_MIN, CODE_SPAN, NO_INDEX, Opcode
+from drivers.daq_protocol import DeviceFlag as Flag
+from drivers.daq_protocol import FrameType as T
+from drivers.hal import DriverError, Interferometer, Rig
+from drivers.hwconfig import DaqParams, check_against
+
+if TYPE_CHECKING:
+    from drivers.hvamp import MDT69xSerial
+    from gripperd.config import Config
+
+SerialFactory = Callable[..., Any]
+POLL_S = 0.005
+"""Longest single blocking read; the stall deadline and heartbeats are checked between reads."""
+WRITE_TIMEOUT_S = 0.2
+RECONNECT_POLL_S = 0.01
+DRIFT_ALLOWANCE = 1e-3
+"""How fast (s/s) the arrival reference may rise: device and host clocks drift apart."""
+"""While disconnected, ``wait`` sleeps at most this long before raising again."""
+MAX_OUTPUTS_PER_FRAME = 200
+_HALF, _FULL = 1 << 31, 1 << 32
+# plain ints for the per-frame path (IntFlag/IntEnum operators are slow)
+_ARMED, _TRIPPED, _FAULT = int(Flag.ARMED), int(Flag.WATCHDOG_TRIPPED), int(Flag.FAULT)
+_LATE, _CLAMPED, _OVERRUN = int(Flag.OUTPUT_LATE), int(Flag.OUTPUT_CLAMPED), int(Flag.TX_OVERRUN)
+_ECHO = int(Flag.ECHO_VALID)
+_T_DATA, _T_ACK, _T_STATUS, _T_ID, _T_HB = (int(T.DATA), int(T.ACK), int(T.STATUS), int(T.ID),
+                                            int(T.HEARTBEAT))
+
+
+def _unwrap(idx32: int, ref: int) -> int:
+    """The full sample index nearest ``ref`` whose low 32 bits are ``idx32``."""
+    return ref + ((idx32 - ref + _HALF) % _FULL) - _HALF
+
+
+@dataclass
+class DaqStats:
+    """Link counters (cumulative over reconnects); ``as_dict`` includes the decoder's."""
+
+    decoder: dp.DecoderStats = field(default_factory=dp.DecoderStats)
+    lost_samples: int = 0  # gaps in the sample counter
+    lost_spans: int = 0
+    out_of_order: int = 0
+    seq_gaps: int = 0  # device frames missing by sequence number (any type)
+    skipped_samples: int = 0  # backlog dropped on purpose at (re)start
+    saturated_samples: int = 0  # Vout codes on a rail
+    unknown_frames: int = 0
+    reads: int = 0
+    writes: int = 0
+    output_frames: int = 0
+    outputs_sent: int = 0
+    heartbeats_sent: int = 0
+    late_output_frames: int = 0  # DATA frames flagged OUTPUT_LATE
+    clamped_output_frames: int = 0  # DATA frames flagged OUTPUT_CLAMPED (limits frame at work)
+    tx_overrun_frames: int = 0
+    watchdog_trips: int = 0
+    stalls: int = 0
+    disconnects: int = 0
+    reconnects: int = 0
+    reconnect_failures: int = 0
+    delay_samples: int = -1
+    delay_min_samples: int = -1
+    delay_max_samples: int = -1
+    delay_mismatch_frames: int = 0  # echoes showing another delay than the measured one
+    max_backlog_samples: int = 0
+
+    @property
+    def crc_errors(self) -> int:
+        return self.decoder.crc_errors
+
+    @property
+    def cobs_errors(self) -> int:
+        return self.decoder.cobs_errors
+
+    @property
+    def resyncs(self) -> int:
+        return self.decoder.resyncs
+
+    @property
+    def bytes_dropped(self) -> int:
+        return self.decoder.bytes_dropped
+
+    def as_dict(self) -> dict[str, int]:
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "decoder"}
+        out.update({f"decoder_{f.name}": getattr(self.decoder, f.name)
+                    for f in fields(self.decoder)})
+        return out
+
+
+class SerialDaq:
+    """The DAQ link: handshake, stream, outputs, faults.  One instance per port."""
+
+    def __init__(self, params: DaqParams, *, hv_max_V: float, gain_V_per_V: float,
+                 adc_range_V: tuple[float, float] | None = None,
+                 serial_factory: SerialFactory | None = None,
+                 now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if hv_max_V <= 0.0 or gain_V_per_V <= 0.0:
+            raise ValueError("hv_max_V and gain_V_per_V must be positive")
+        self.params = params
+        self.period_s = 1.0 / params.sample_rate_Hz
+        self.hv_max_V = hv_max_V
+        self.gain_V_per_V = gain_V_per_V
+        self.expected_adc_range_V = adc_range_V
+        self._factory = serial_factory if serial_factory is not None else serial.Serial
+        self._now = now
+        self._sleep = sleep
+        self.decoder = dp.Decoder()
+        self.stats = DaqStats(decoder=self.decoder.stats)
+        self.info: dp.Identity | None = None
+        self.status: dp.Status | None = None
+        self.device_flags = 0
+        self.delay_samples = -1
+        self.dac_range_V = (0.0, 1.0)
+        self.zero_code = CODE_MIN
+        self.limit_code = CODE_MIN
+        self.connected = False
+        self.armed = False  # the host's intention; forced False by a disconnect or watchdog
+        self._ser: Any = None
+        self._tx_seq = 0
+        self._req = 0
+        self._acks: dict[int, dp.Ack] = {}
+        self._pending: dict[int, tuple[int, float]] = {}
+        self._arm_confirmed = False
+        self._fault: DriverError | None = None
+        self._fatal: DriverError | None = None
+        self._id_frame: dp.Identity | None = None
+        self._delay_at_start: int | None = None
+        self._backoff = params.reconnect_backoff_initial_s
+        self._next_attempt = 0.0
+        self._last_tx = -math.inf
+        self._scale = [(0.0, 1.0)] * params.channels  # (lo, lsb): V = lo + (code + 32768) lsb
+        self._measuring = False
+        self._echoes: list[tuple[int, int]] = []
+        self._next_k = 0
+        self._reconnecting = False
+        self._host_paced = False
+        self._reset_stream()
+
+    # ------------------------------------------------------------------ stream state
+    def _reset_stream(self) -> None:
+        self._expect_idx: int | None = None
+        self._rx_seq: int | None = None
+        self._in_ids: list[int] = []
+        self._in_vo: list[float] = []
+        self._in_mo: list[float] = []
+        self._in_end: list[int] = []
+        self._in_u: list[int] = []
+        self._ids: list[int] = [0]
+        self._vo: list[float] = [math.nan]
+        self._mo: list[float] = [math.nan]
+        self._late: list[float] = [0.0]
+        self._due: list[float] = [math.inf]
+        self._t_ref: float | None = None
+        self._t_read = 0.0
+        self._i = 0
+        self._len = 0
+        self.vout = math.nan
+        self.cur_id = -1
+        self._k_off: int | None = None
+        self._skip_backlog = False
+        self._progress_pending = False
+        self._q_first = -1
+        self._q_codes: list[int] = []
+        self._q_runs: list[tuple[int, list[int]]] = []
+
+    # ------------------------------------------------------------------ port
+    def open(self) -> None:
+        """Open the port (exclusive), after checking VID:PID when configured."""
+        p = self.params
+        if p.vid_pid is not None:
+            self._check_vid_pid(p.port, p.vid_pid)
+        try:
+            self._ser = self._factory(port=p.port, baudrate=p.baud, timeout=POLL_S,
+                                      write_timeout=WRITE_TIMEOUT_S, rtscts=p.rtscts,
+                                      exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DriverError(f"cannot open the DAQ port {p.port}: {exc}") from None
+        self.connected = True
+        self.armed = False
+        self._arm_confirmed = False
+        self._acks.clear()
+        self._pending.clear()
+        self.decoder.reset()
+        self._reset_stream()
+
+    @staticmethod
+    def _check_vid_pid(port: str, vid_pid: str) -> None:
+        from serial.tools import list_ports
+
+        real = os.path.realpath(port)
+        for info in list_ports.comports():
+            if os.path.realpath(info.device) == real:
+                got = (f"{info.vid:04x}:{info.pid:04x}" if info.vid is not None
+                       and info.pid is not None else "none")
+                if got != vid_pid.lower():
+                    raise DriverError(f"{port} is USB {got}, expected {vid_pid.lower()}: "
+                                      "wrong device on this port")
+                return
+        raise DriverError(f"{port} is not a USB serial port known to the system")
+
+    def _close_port(self) -> None:
+        if self._ser is not None:
+            with contextlib.suppress(Exception):
+                self._ser.close()
+        self._ser = None
+        self.connected = False
+
+    def _lost(self, exc: BaseException) -> None:
+        """The link broke: HV forced off on this side, schedule a reconnect, raise."""
+        if not self._reconnecting:
+            self.stats.disconnects += 1
+            if self.cur_id >= 0 and self._k_off is not None:
+                self._next_k = self.cur_id + self._k_off + 1
+            self._backoff = self.params.reconnect_backoff_initial_s
+            self._next_attempt = self._now() + self._backoff
+        self._close_port()
+        self.armed = False
+        self._arm_confirmed = False
+        self._pending.clear()
+        self._reset_stream()
+        raise DriverError(f"DAQ link lost ({exc}); HV forced off, reconnecting") from None
+
+    def _write(self, data: bytes) -> None:
+        if self._ser is None:
+            raise DriverError("DAQ is not connected")
+        try:
+            self._ser.write(data)
+        except serial.SerialTimeoutException:
+            raise DriverError("DAQ write timed out (the device does not read)") from None
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+        self._last_tx = self._now()
+        self.stats.writes += 1
+
+    def _read(self, block: bool) -> bytes:
+        if self._ser is None:
+            raise DriverError("DAQ is not connected")
+        try:
+            n = self._ser.in_waiting
+            if not n and not block:
+                return b""
+            data = self._ser.read(n if n else 1)
+        except (serial.SerialException, OSError) as exc:
+            self._lost(exc)
+        self.stats.reads += 1
+        if data:
+            self._t_read = self._now()
+        return data
+
+    def _frame(self, ftype: int, idx: int, n: int = 0, payload: bytes = b"") -> bytes:
+        seq = self._tx_seq
+        self._tx_seq = (seq + 1) & 0xFFFF
+        return dp.encode_frame(ftype, seq, idx, n, 0, payload)
+
+    def _consumed(self) -> int:
+        return self.cur_id if self.cur_id >= 0 else NO_INDEX
+
+    # ------------------------------------------------------------------ receiving
+    def _pump(self, block: bool) -> None:
+        data = self._read(block)
+        if data:
+            for frame in self.decoder.feed(data):
+                try:
+                    self._dispatch(frame)
+                except dp.ProtocolError:
+                    self.decoder.stats.malformed += 1
+
+    def _dispatch(self, f: dp.Frame) -> None:
+        if self._rx_seq is not None:
+            gap = (f.seq - self._rx_seq - 1) & 0xFFFF
+            if gap:
+                self.stats.seq_gaps += gap
+        self._rx_seq = f.seq
+        flags = f.flags
+        self.device_flags = flags
+        if self.armed and flags & _TRIPPED:
+            self.armed = self._arm_confirmed = False
+            self._q_codes, self._q_runs = [], []
+            self.stats.watchdog_trips += 1
+            self._fault = DriverError("DAQ watchdog tripped: the firmware disarmed HV (the host "
+                                      "was silent too long)")
+        elif self._arm_confirmed and not flags & _ARMED:
+            self.armed = self._arm_confirmed = False
+            self._fault = DriverError("DAQ reports HV disarmed while the host had it armed"
+                                      + (" (firmware fault)" if flags & _FAULT else ""))
+        t = f.type
+        if t == _T_DATA:
+            self._on_data(f)
+        elif t == _T_ACK:
+            ack = dp.parse_ack(f)
+            pending = self._pending.pop(ack.req_id, None)
+            if pending is None:
+                self._acks[ack.req_id] = ack
+            elif ack.result != dp.Result.OK:
+                self._fault = DriverError(f"DAQ refused {_op_name(ack.opcode)}: "
+                                          f"{_result_name(ack.result)}")
+                if ack.opcode == Opcode.ARM:
+                    self.armed = False
+            elif ack.opcode == Opcode.ARM:
+                self._arm_confirmed = self.armed
+        elif t == _T_STATUS:
+            self.status = dp.Status.unpack(f.payload)
+        elif t == _T_ID:
+            self._id_frame = dp.Identity.unpack(f.payload)
+        elif t != _T_HB:
+            self.stats.unknown_frames += 1
+
+    def _on_data(self, f: dp.Frame) -> None:
+        blk = dp.parse_data(f)
+        exp = self._expect_idx
+        first = blk.first_idx if exp is None else _unwrap(blk.first_idx, exp)
+        n = blk.n
+        if exp is not None and not self._skip_backlog:
+            if first > exp:
+                self.stats.lost_samples += first - exp
+                self.stats.lost_spans += 1
+            elif first < exp:
+                self.stats.out_of_order += 1
+                return
+        self._expect_idx = first + n
+        if n == 0:
+            return
+        ch = blk.channels
+        codes = blk.codes
+        lo, lsb = self._scale[0]
+        c0 = codes[0::ch] if ch > 1 else codes
+        self._in_vo.extend([lo + (c + 32768) * lsb for c in c0])
+        if ch > 1 and len(self._scale) > 1:
+            lo1, lsb1 = self._scale[1]
+            self._in_mo.extend([lo1 + (c + 32768) * lsb1 for c in codes[1::ch]])
+        else:
+            self._in_mo.extend([math.nan] * n)
+        self._in_ids.extend(range(first, first + n))
+        self._in_end.extend([first + n - 1] * n)
+        self._in_u.extend(range(first + n, first + 2 * n))
+        obs = self._t_read - (first + n) * self.period_s
+        ref = self._t_ref
+        if ref is None or obs < ref + n * self.period_s * DRIFT_ALLOWANCE:
+            self._t_ref = obs
+        else:
+            self._t_ref = ref + n * self.period_s * DRIFT_ALLOWANCE
+        sat = c0.count(CODE_MAX) + c0.count(CODE_MIN)
+        if sat:
+            self.stats.saturated_samples += sat
+        flags = blk.flags
+        if flags & (_LATE | _CLAMPED | _OVERRUN):
+            st = self.stats
+            st.late_output_frames += bool(flags & _LATE)
+            st.clamped_output_frames += bool(flags & _CLAMPED)
+            st.tx_overrun_frames += bool(flags & _OVERRUN)
+        if flags & _ECHO:
+            tag = _unwrap(blk.out_tag, first)
+            d = _unwrap(blk.out_applied_idx, first) - tag
+            if self._measuring:
+                self._echoes.append((tag, d))
+            elif self.delay_samples >= 0 and d != self.delay_samples:
+                self.stats.delay_mismatch_frames += 1
+
+    # ------------------------------------------------------------------ commands
+    def _cmd_frame(self, opcode: int, args: bytes = b"") -> tuple[int, bytes]:
+        self._req = (self._req % 0xFFFF) + 1
+        return self._req, self._frame(T.CMD, self._consumed(), 0,
+                                      dp.cmd_payload(self._req, opcode, args))
+
+    def command(self, opcode: int, args: bytes = b"") -> dp.Ack:
+        """Send a command and wait for its ACK (handshake only: this blocks)."""
+        req, data = self._cmd_frame(opcode, args)
+        self._write(data)
+        deadline = self._now() + self.params.command_timeout_s
+        while req not in self._acks:
+            if self._now() > deadline:
+                raise DriverError(f"DAQ did not acknowledge {_op_name(opcode)} within "
+                                  f"{self.params.command_timeout_s:g} s")
+            self._pump(block=True)
+        ack = self._acks.pop(req)
+        if ack.result != dp.Result.OK:
+            raise DriverError(f"DAQ refused {_op_name(opcode)}: {_result_name(ack.result)}")
+        return ack
+
+    def _command_async(self, opcode: int) -> None:
+        req, data = self._cmd_frame(opcode)
+        self._pending[req] = (opcode, self._now() + self.params.command_timeout_s)
+        self._write(data)
+
+    def identify(self) -> dp.Identity:
+        """Flush whatever the port holds (banner, stale frames), ask for the ID frame and check
+        it against the configuration.  Retries twice."""
+        with contextlib.suppress(serial.SerialException, OSError, AttributeError):
+            self._ser.reset_input_buffer()
+        self.decoder.reset()
+        last: DriverError | None = None
+        for _ in range(3):
+            self._id_frame = None
+            try:
+                self.command(Opcode.IDENTIFY)
+            except DriverError as exc:
+                if not self.connected:
+                    raise
+                last = exc
+                continue
+            if self._id_frame is not None:
+                break
+            last = DriverError("the DAQ acknowledged IDENTIFY without an ID frame")
+        else:
+            raise DriverError(f"no DAQ identity on {self.params.port}: {last}")
+        info = self._id_frame
+        self._check_identity(info)
+        self.info = info
+        self._host_paced = bool(info.caps & dp.CAP_HOST_PACED)
+        lo, hi = info.dac_range_V
+        self.dac_range_V = (lo, hi)
+        self.zero_code = dp.volts_to_code(0.0, lo, hi) if lo <= 0.0 else CODE_MIN
+        top = min(CODE_MAX, info.dac_abs_max_code)
+        v_in = self.hv_max_V / self.gain_V_per_V
+        code = math.floor((v_in - lo) * CODE_SPAN / (hi - lo) + 1e-9) + CODE_MIN
+        self.limit_code = max(self.zero_code, min(top, code))
+        self._scale = [(a, (b - a) / CODE_SPAN) for a, b in info.adc_ranges_V]
+        return info
+
+    def _check_identity(self, info: dp.Identity) -> None:
+        p = self.params
+        bad = []
+        if not math.isclose(info.sample_rate_Hz, p.sample_rate_Hz):
+            bad.append(f"sample rate {info.sample_rate_Hz} Hz, configured {p.sample_rate_Hz:g}")
+        if info.n_channels < p.channels:
+            bad.append(f"{info.n_channels} channels, configured {p.channels}")
+        if info.max_block < p.block_samples:
+            bad.append(f"blocks of at most {info.max_block} samples, configured "
+                       f"{p.block_samples}")
+        if info.max_output_delay < p.output_delay_samples:
+            bad.append(f"output delay of at most {info.max_output_delay}, configured "
+                       f"{p.output_delay_samples}")
+        exp = self.expected_adc_range_V
+        if exp is not None and info.n_channels and not all(
+                math.isclose(a, b, abs_tol=1e-6) for a, b in zip(info.adc_ranges_V[0], exp,
+                                                                  strict=True)):
+            bad.append(f"Vout channel spans {info.adc_ranges_V[0]} V, the readout config "
+                       f"{exp} V")
+        if info.dac_range_V[1] <= info.dac_range_V[0]:
+            bad.append("empty DAC range")
+        if bad:
+            raise DriverError(f"DAQ '{info.name}' on {p.port} does not match the configuration: "
+                              + "; ".join(bad))
+
+    def configure(self) -> None:
+        p = self.params
+        self.command(Opcode.CONFIGURE, dp.Configure(p.block_samples, p.watchdog_ms,
+                                                    p.output_delay_samples, p.channels).pack())
+
+    def set_limits(self) -> None:
+        """The limits frame: the firmware clamps every output to ``limit_code``."""
+        self.command(Opcode.SET_LIMITS,
+                     dp.Limits(self.limit_code, self.hv_max_V, self.gain_V_per_V).pack())
+
+    def start_stream(self) -> None:
+        self._reset_stream()
+        self.command(Opcode.START)
+        self._skip_backlog = True
+
+    def measure_delay(self) -> int:
+        """Answer ``delay_measure_samples`` samples with 0 V outputs tagged with their index
+        and read the echo: the transport delay d in samples (applied index - tag)."""
+        n = self.params.delay_measure_samples
+        self._discard_buffer()
+        self._measuring = True
+        self._echoes = []
+        first = -1
+        try:
+            for _ in range(n):
+                self.next_sample()
+                if first < 0:
+                    first = self.cur_id
+                self.queue_output(self.zero_code)
+            self.flush()
+        finally:
+            self._measuring = False
+        ds = [d for t, d in self._echoes if t >= first]
+        if len(ds) < 2:
+            raise DriverError(f"the DAQ echoed no applied output in {n} samples: its firmware "
+                              "does not report applied outputs, or outputs do not reach it")
+        steady = ds[len(ds) // 2:]
+        d = max(steady)
+        st = self.stats
+        st.delay_samples, st.delay_min_samples, st.delay_max_samples = d, min(steady), d
+        self.delay_samples = d
+        self._discard_buffer()
+        self._k_off = None
+        return d
+
+    def _discard_buffer(self) -> None:
+        """Drop samples received but not consumed; tell the device how far we got."""
+        rest = self._ids[self._i + 1:self._len] + self._in_ids
+        if rest:
+            self.stats.skipped_samples += len(rest)
+            self.cur_id = rest[-1]
+            self._progress_pending = True
+        self._in_ids, self._in_vo, self._in_mo, self._in_end = [], [], [], []
+        self._in_u = []
+        self._len = 0
+        self._i = 0
+        self._skip_backlog = True
+
+    def connect(self) -> int:
+        """Open, identify, configure, send the limits, start the stream, measure the delay."""
+        try:
+            self.open()
+            self.identify()
+            self.configure()
+            self.set_limits()
+            self.start_stream()
+            d = self.measure_delay()
+        except DriverError:
+            self._close_port()
+            raise
+        if self._delay_at_start is None:
+            self._delay_at_start = d
+        return d
+
+    def arm(self) -> None:
+        """Ask the firmware to switch the HV-enable line on (non-blocking; a refusal or a
+        missing ACK raises at the next ``wait``)."""
+        if not self.connected:
+            self._fault = DriverError("cannot enable the amplifier: DAQ disconnected")
+            return
+        if self.armed:
+            return
+        self.armed = True
+        self._arm_confirmed = False
+        try:
+            self._command_async(Opcode.ARM)
+        except DriverError as exc:
+            self.armed = False
+            self._fault = exc
+
+    def disarm(self) -> None:
+        """HV off: drop queued outputs, send DISARM now.  Never raises."""
+        self.armed = False
+        self._arm_confirmed = False
+        self._q_codes, self._q_runs = [], []
+        if self.connected:
+            with contextlib.suppress(DriverError):
+                self._command_async(Opcode.DISARM)
+
+    def close(self) -> None:
+        """Disarm, stop the stream, close the port (best effort)."""
+        if self.connected:
+            with contextlib.suppress(DriverError):
+                self.armed = False
+                self.command(Opcode.DISARM)
+                self.command(Opcode.STOP)
+        self._close_port()
+
+    # ------------------------------------------------------------------ outputs
+    def queue_output(self, code: int) -> None:
+        """Queue an amplifier-input DAC code for the current sample (the last write in a tick
+        wins); sent by ``flush`` as one OUTPUT frame per run of consecutive tags."""
+        tag = self.cur_id
+        q = self._q_codes
+        if q:
+            nxt = self._q_first + len(q)
+            if tag == nxt:
+                q.append(code)
+                return
+            if tag == nxt - 1:
+                q[-1] = code
+                return
+            self._q_runs.append((self._q_first, q))
+        self._q_first = tag
+        self._q_codes = [code]
+
+    def flush(self) -> None:
+        """Send the queued outputs (one write), or a heartbeat when due."""
+        if not self.connected:
+            self._q_codes, self._q_runs = [], []
+            return
+        runs = self._q_runs
+        if self._q_codes:
+            runs.append((self._q_first, self._q_codes))
+        if runs:
+            buf = bytearray()
+            for first, codes in runs:
+                for j in range(0, len(codes), MAX_OUTPUTS_PER_FRAME):
+                    chunk = codes[j:j + MAX_OUTPUTS_PER_FRAME]
+                    buf += self._frame(T.OUTPUT, first + j, len(chunk), dp.output_payload(chunk))
+                    self.stats.output_frames += 1
+                    self.stats.outputs_sent += len(chunk)
+            self._q_runs, self._q_codes = [], []
+            self._progress_pending = False
+            self._write(bytes(buf))
+        elif (self._progress_pending
+              or self._now() - self._last_tx >= self.params.heartbeat_ms * 1e-3):
+            self._progress_pending = False
+            self.heartbeat()
+
+    def heartbeat(self) -> None:
+        self._write(self._frame(T.HEARTBEAT, self._consumed()))
+        self.stats.heartbeats_sent += 1
+
+    # ------------------------------------------------------------------ the clock's side
+    def next_sample(self) -> int:
+        """Advance to the next sample (reading a block when the buffer is empty); returns the
+        loop's tick index."""
+        i = self._i + 1
+        if i >= self._len:
+            self._refill()
+            i = 0
+        self._i = i
+        cur = self._ids[i]
+        self.cur_id = cur
+        self.vout = self._vo[i]
+        return cur + self._k_off  # type: ignore[operator]
+
+    def lateness_s(self) -> float:
+        """How late the current sample is handled: now minus the time it was due, i.e. the
+        earliest observed arrival of its frame plus one period per sample before it in the
+        frame (the host may process a block at the sample rate); 0 when early."""
+        late = self._now() - self._due[self._i]
+        return late if late > 0.0 else 0.0
+
+    def backlog_s(self) -> float:
+        """Samples already received beyond the current sample's frame, times the period."""
+        return self._late[self._i]
+
+    @property
+    def host_paced(self) -> bool:
+        """The device waits for the host (emulator lockstep mode): real-time lateness is
+        meaningless, only the backlog counts."""
+        return self._host_paced
+
+    def monitor_V(self) -> float:
+        """The monitor channel (1) of the current sample, volts at the ADC."""
+        return self._mo[self._i]
+
+    def _refill(self) -> None:
+        if self._fatal is not None:
+            raise self._fatal
+        if not self.connected:
+            self._reconnect_step()
+        now = self._now()
+        for req, (op, deadline) in list(self._pending.items()):
+            if now > deadline:
+                del self._pending[req]
+                if op == Opcode.ARM:
+                    self.armed = False
+                self._fault = DriverError(f"DAQ did not acknowledge {_op_name(op)}")
+        if self._fault is not None:
+            fault, self._fault = self._fault, None
+            raise fault
+        self.flush()
+        deadline = now + self.params.stall_timeout_s
+        while not self._in_ids:
+            self._pump(block=True)
+            if not self._in_ids and self._now() > deadline:
+                self.stats.stalls += 1
+                raise DriverError(f"DAQ stream stalled: no sample for "
+                                  f"{self.params.stall_timeout_s:g} s")
+        self._pump(block=False)
+        ids, vo, mo, ends, us = (self._in_ids, self._in_vo, self._in_mo, self._in_end,
+                                 self._in_u)
+        if self._skip_backlog:
+            self._skip_backlog = False
+            keep = ends.index(ends[-1])
+            if keep:
+                self.stats.skipped_samples += keep
+                self.cur_id = ids[keep - 1]
+                self._progress_pending = True
+                ids, vo, mo, ends, us = ids[keep:], vo[keep:], mo[keep:], ends[keep:], us[keep:]
+        self._in_ids, self._in_vo, self._in_mo, self._in_end, self._in_u = [], [], [], [], []
+        last = ids[-1]
+        p = self.period_s
+        late = [(last - e) * p for e in ends]
+        backlog = last - ends[0]
+        if backlog > self.stats.max_backlog_samples:
+            self.stats.max_backlog_samples = backlog
+        ref = self._t_ref if self._t_ref is not None else self._now()
+        self._due = [ref + u * p for u in us]
+        self._ids, self._vo, self._mo, self._late = ids, vo, mo, late
+        self._len = len(ids)
+        if self._k_off is None:
+            self._k_off = self._next_k - ids[0]
+        if self._progress_pending:
+            self.flush()
+
+    def _reconnect_step(self) -> None:
+        remaining = self._next_attempt - self._now()
+        if remaining > 0.0:
+            self._sleep(min(remaining, RECONNECT_POLL_S))
+            if self._now() < self._next_attempt:
+                raise DriverError("DAQ disconnected; HV off; reconnecting")
+        self._reconnecting = True
+        try:
+            d = self.connect()
+        except DriverError as exc:
+            self.stats.reconnect_failures += 1
+            self._backoff = min(2.0 * self._backoff, self.params.reconnect_backoff_max_s)
+            self._next_attempt = self._now() + self._backoff
+            raise DriverError(f"DAQ reconnect failed ({exc}); next attempt in "
+                              f"{self._backoff:g} s") from None
+        finally:
+            self._reconnecting = False
+        self.stats.reconnects += 1
+        if d != self._delay_at_start:
+            self._fatal = DriverError(f"after reconnecting, the transport delay is {d} samples, "
+                                      f"not {self._delay_at_start}: the design no longer "
+                                      "matches; restart with the new delay")
+            raise self._fatal
+
+
+def _op_name(op: int) -> str:
+    try:
+        return Opcode(op).name
+    except ValueError:
+        return f"opcode {op}"
+
+
+def _result_name(r: int) -> str:
+    try:
+        return dp.Result(r).name
+    except ValueError:
+        return f"result {r}"
+
+
+class DeviceClock:
+    """``hal.Clock`` paced by the DAQ's samples: ``wait`` returns when sample k has arrived."""
+
+    def __init__(self, daq: SerialDaq) -> None:
+        self.period_s = daq.period_s
+        self.daq = daq
+        self.lockstep = daq.host_paced  # the engine then does not judge lateness
+        self.wait: Callable[[], int] = daq.next_sample
+        self.lateness_s: Callable[[], float] = (daq.backlog_s if self.lockstep
+                                                else daq.lateness_s)
+
+
+class DaqReadout:
+    """``hal.ForceReadout``: the MS3110 Vout channel (0) of the DAQ, volts."""
+
+    def __init__(self, daq: SerialDaq) -> None:
+        if daq.info is None:
+            raise DriverError("the DAQ must be identified before its readout is used")
+        self._daq = daq
+        self.adc_min_V, self.adc_max_V = (float(v) for v in daq.info.adc_ranges_V[0])
+
+    def read_vout(self) -> float:
+        return self._daq.vout
+
+
+@dataclass
+class BenchRig(Rig):
+    """The bench behind the HAL, plus the handles needed to shut it down."""
+
+    daq: SerialDaq | None = None
+    control: MDT69xSerial | None = None
+
+    def close(self) -> None:
+        """0 V, HV disarmed, stream stopped, ports closed."""
+        self.amplifier.disable()
+        if self.daq is not None:
+            self.daq.close()
+        if self.control is not None:
+            self.control.close()
+
+
+def open_bench_rig(cfg: Config, *, serial_factory: SerialFactory | None = None,
+                   control_serial_factory: SerialFactory | None = None,
+                   sios_library: object | None = None,
+                   require_delay_match: bool = True) -> BenchRig:
+    """Build the bench rig from ``cfg.hardware``: check the configuration, connect the DAQ
+    (measuring the transport delay), the optional MDT69x control channel and interferometer."""
+    from drivers.hvamp import AnalogHVAmp, MDT69xSerial
+    from drivers.sios import open_interferometer
+
+    hw = cfg.hardware
+    if hw is None:
+        raise DriverError("the configuration has no [hardware] table (config/rig.toml)")
+    try:
+        check_against(hw, cfg)
+    except ValueError as exc:
+        raise DriverError(f"hardware configuration: {exc}") from None
+    if cfg.loop.clock != "device":
+        raise DriverError('the bench rig is paced by the DAQ: set loop.clock = "device"')
+    amp_hw = hw.amplifier
+    hv_max = min(cfg.limits.voltage_max_V, amp_hw.rated_max_V)
+    control = None
+    if amp_hw.kind == "mdt69x":
+        control = MDT69xSerial(amp_hw.port or "", max_voltage_V=hv_max, axis=amp_hw.axis,
+                               baud=amp_hw.baud, timeout_s=amp_hw.timeout_s,
+                               tolerance_V=amp_hw.readback_tolerance_V,
+                               serial_factory=control_serial_factory)
+        control.connect()
+    daq = SerialDaq(hw.daq, hv_max_V=hv_max, gain_V_per_V=amp_hw.gain_V_per_V,
+                    adc_range_V=(cfg.readout.adc_min_V, cfg.readout.adc_max_V),
+                    serial_factory=serial_factory)
+    try:
+        d = daq.connect()
+        if require_delay_match and d != cfg.design.transport_delay_samples:
+            raise DriverError(
+                f"measured transport delay {d} samples, but design.transport_delay_samples = "
+                f"{cfg.design.transport_delay_samples}: set it to {d} so the design models "
+                "the delay, and restart")
+        amp = AnalogHVAmp(daq, gain_V_per_V=amp_hw.gain_V_per_V, max_voltage_V=hv_max,
+                          slew_V_per_s=amp_hw.slew_V_per_s,
+                          monitor_V_per_V=amp_hw.monitor_V_per_V)
+        ifm: Interferometer = open_interferometer(hw.interferometer, library=sios_library)
+    except BaseException:
+        daq.close()
+        if control is not None:
+            control.close()
+        raise
+    return BenchRig(DeviceClock(daq), DaqReadout(daq), amp, ifm, name="bench", daq=daq,
+                    control=control)
+
+
+def measure_transport_delay(cfg: Config, *, serial_factory: SerialFactory | None = None
+                            ) -> tuple[int, DaqStats]:
+    """Connect the bench DAQ with HV disarmed, measure the transport delay, disconnect.  For
+    ``gripperd design`` (the delay states of the design) and bench checks."""
+    hw = cfg.hardware
+    if hw is None:
+        raise DriverError("the configuration has no [hardware] table (config/rig.toml)")
+    daq = SerialDaq(hw.daq, hv_max_V=min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V),
+                    gain_V_per_V=hw.amplifier.gain_V_per_V,
+                    adc_range_V=(cfg.readout.adc_min_V, cfg.readout.adc_max_V),
+                    serial_factory=serial_factory)
+    try:
+        d = daq.connect()
+    finally:
+        daq.close()
+    return d, daq.stats
