@@ -34,6 +34,19 @@ def cmd_design(args: argparse.Namespace) -> int:
     from gripperd.report import design_report, format_design
 
     cfg = load_config(args.config)
+    if args.measure_delay:  # the bench DAQ's transport delay, HV disarmed, into the design
+        from drivers.daq import measure_transport_delay
+        from drivers.hal import DriverError
+
+        try:
+            delay, _ = measure_transport_delay(cfg)
+        except DriverError as exc:
+            raise UsageError(f"delay measurement: {exc}") from None
+        if delay > 8:
+            raise UsageError(f"measured transport delay {delay} samples: above the 8 the design "
+                             "supports; use a faster DAQ link or smaller blocks")
+        cfg = cfg.model_copy(update={"design": cfg.design.model_copy(
+            update={"transport_delay_samples": delay})})
     report = design_report(cfg, design(cfg))
     _emit(report, args.json, format_design(report))
     return 0
@@ -63,9 +76,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.clock is not None:
         cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"clock": args.clock})})
-    if cfg.loop.clock == "device":
-        raise UsageError("the device clock (bench DAQ) is not wired into `run` yet; "
-                         "use a configuration with loop.clock = \"host\"")
+    if cfg.loop.clock == "device":  # the bench: paced by the DAQ's samples, never simulated
+        from drivers.daq import open_bench_rig
+        from drivers.hal import DriverError
+
+        try:
+            rig = open_bench_rig(cfg)
+        except DriverError as exc:
+            raise UsageError(f"bench rig: {exc}") from None
+        return Daemon(cfg, rig=rig).serve(max_seconds=args.seconds)
     return Daemon(cfg).serve(max_seconds=args.seconds)
 
 
@@ -130,6 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("design", cmd_design, "model, gains and closed-loop figures of the LQG design")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--measure-delay", action="store_true",
+                   help="measure the bench DAQ's transport delay (HV disarmed) and design for it")
+
+    # handled in main() before parsing: listed here for --help only
+    sub.add_parser("emulate", help="the DAQ emulator on a pty, backed by the simulated rig "
+                                   "(`gripperd emulate --help`)")
 
     p = add("simulate", cmd_simulate,
             "run a scenario through the loop engine, lockstep with the simulated rig")
@@ -142,6 +167,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["emulate"]:  # everything after it belongs to the emulator's own parser
+        from drivers.emulator import main as emulator_main
+
+        return emulator_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

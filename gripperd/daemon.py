@@ -308,6 +308,8 @@ class Daemon:
                 "safety_slewed": self.sup.slewed,
             },
             "loop": self.loop_health(),
+            # the bench DAQ's link: CRC errors, resyncs, lost samples, delay (device clock)
+            "daq": daq.stats.as_dict() if (daq := getattr(self.rig, "daq", None)) else None,
         }
 
     def _notify_status(self) -> str:

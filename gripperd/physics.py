@@ -300,6 +300,8 @@ class StateSpace:
     def modes(self) -> list[tuple[float, float]]:
         """(natural frequency in Hz, damping ratio) of each complex pair or real pole."""
         poles = np.linalg.eigvals(self.A)
+        if self.dt:  # pure delays (poles at z = 0) have no frequency: left out
+            poles = poles[np.abs(poles) > 1e-12]
         s = np.log(poles.astype(complex)) / self.dt if self.dt else poles.astype(complex)
         out = []
         for p in sorted(s, key=lambda z: (abs(z), z.imag)):
