@@ -19,7 +19,7 @@ import scipy.signal
 
 from drivers.sim import SimRig
 from gripperd import ctl
-from gripperd.config import Config
+from gripperd.config import Config, load_config
 from gripperd.engine import LoopEngine
 from gripperd.identification_run import (
     ExperimentError,
@@ -315,7 +315,11 @@ def test_gripperctl_identify_against_the_daemon(tmp_path, capsys):
         s = json.loads(stdout)
         assert s["proposal"] == str(out) and s["steps"] == 6
         fit = s["fit"]
-        assert fit["dc_gain_N_per_V"] == pytest.approx(1.3275e-6, rel=0.03)
+        # the truth: the daemon's simulated rig's secant gain over the step actually applied
+        rig = SimRig(load_config(cfg), noise_profile="none")
+        vb, dv = s["base_voltage_V"], s["step_V"]
+        true_gain = (rig.static_force(vb + dv) - rig.static_force(vb)) / dv
+        assert fit["dc_gain_N_per_V"] == pytest.approx(true_gain, rel=0.03)
         for m, f0 in zip(fit["modes"], EQ17_MODES_HZ, strict=True):
             assert m["frequency_Hz"] == pytest.approx(f0, rel=0.03)
         pm = tomllib.loads(out.read_text())["published_model"]
