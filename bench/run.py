@@ -364,7 +364,8 @@ def report(m: dict, a: dict, b: dict, c: dict, cn: dict, daemon: dict) -> str:
         "",
         f"In (d) the tick's compute with the simulated plant was p50 {fmt_us(dc['p50_s'])}, "
         f"p99 {fmt_us(dc['p99_s'])}, max {fmt_us(dc['max_s'])}; the housekeeping between "
-        f"chunks of 20 ticks (commands, status, logs) p50 {fmt_us(dh['p50_s'])}, "
+        f"chunks of {load_config(SIM).api.poll_every_ticks} ticks (commands, status, logs) "
+        f"p50 {fmt_us(dh['p50_s'])}, "
         f"p99 {fmt_us(dh['p99_s'])}, max {fmt_us(dh['max_s'])}.",
         "",
         "Definitions: a *late* tick starts more than one period (50 µs) after its deadline; "

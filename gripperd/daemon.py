@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import json
 import os
 import signal
 import time
@@ -121,6 +122,8 @@ class Daemon:
         self._describe = self._build_describe()
         self.stop_requested = False
         self.hardening = Hardening()
+        self._hardening_json: bytes | None = None
+        self._hardening_src: dict[str, str] = {}
         self.cmd_endpoint = cfg.api.command_endpoint or default_command_endpoint()
         self.tlm_endpoint = cfg.api.telemetry_endpoint or default_telemetry_endpoint()
         api = cfg.api
@@ -312,6 +315,16 @@ class Daemon:
             "daq": daq.stats.as_dict() if (daq := getattr(self.rig, "daq", None)) else None,
         }
 
+    def _encode_status_fast(self, status: dict[str, Any]) -> bytes:
+        """The status frame with the hardening report's JSON cached (it changes only at start):
+        the JSON of the rest is what one chunk boundary can afford (~15 us)."""
+        hard = status.pop("hardening")
+        if self._hardening_json is None or self._hardening_src != hard:
+            self._hardening_src = dict(hard)
+            self._hardening_json = json.dumps(hard).encode()
+        frame = encode_status(status)
+        return frame[:-1] + b', "hardening": ' + self._hardening_json + b"}"
+
     def _notify_status(self) -> str:
         """The one-line STATUS= for systemd: state and loop health."""
         sup = self.sup
@@ -396,7 +409,7 @@ class Daemon:
                     health = None
                 elif phase == 2 and pending is not None:
                     with contextlib.suppress(zmq.Again):
-                        self.pub.send(encode_status(pending), zmq.NOBLOCK)
+                        self.pub.send(self._encode_status_fast(pending), zmq.NOBLOCK)
                         self.counters.status_sent += 1
                     pending = None
                 if self.sup.events:
