@@ -91,9 +91,10 @@ from gripperd.physics import (
 NoiseProfile = Literal["paper", "worst_case", "none"]
 InterferometerTarget = Literal["sensing", "actuated"]
 
-NOISE_BLOCK = 1024
-"""Noise samples drawn per refill of each stream (a power of 2; ~25 us for the three streams,
-small enough not to make the tick that refills miss its 50 us deadline)."""
+NOISE_BLOCK = 256
+"""Noise samples drawn per refill of each stream (a power of 2).  Measured on the 20 kHz host
+clock: with 1024 the refilling tick missed its deadline often enough to make 0.12 % of all ticks
+late; with 256 (~15 us per refill of the three streams) 0.04 %."""
 PHI_STEP_V = 0.005
 """Voltage step of the quasi-static contact-force table."""
 FREE_TABLE_SEGMENTS = 8192
