@@ -324,7 +324,8 @@ def report(m: dict, a: dict, b: dict, c: dict, cn: dict, daemon: dict) -> str:
          f"{c['numpy_step_s'] * US:.2f} µs: {c['ratio']:.1f}× cheaper", "≥ 5×", c["ratio"] >= 5),
         ("(c) whole tick p50: numpy math vs fused", f"{fmt_us(cn['p50_s'])} vs "
          f"{fmt_us(a['p50_s'])}: {cn['ratio_p50']:.1f}×", "—", None),
-        ("(d) late ticks (> 1 period) in 10 s", f"{d_loop['late_ticks']} of {d_loop['ticks']} "
+        (f"(d) late ticks (> 1 period) in {d_loop['ticks'] / d_loop['rate_Hz']:.0f} s",
+         f"{d_loop['late_ticks']} of {d_loop['ticks']} "
          f"({100 * late_rate:.3f} %), {d_loop['missed_deadlines']} deadlines skipped "
          f"({100 * missed_rate:.3f} %)", "≤ 0.1 %", late_rate <= 1e-3),
         ("(d) lateness p50 / p99", f"{fmt_us(d_lat['p50_s'])} / {fmt_us(d_lat['p99_s'])}",
