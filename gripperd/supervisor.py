@@ -66,6 +66,7 @@ class Supervisor:
         if self.detecting:
             curves = StaticCurves(cfg)
             lo, hi = cfg.design.schedule_range_V
+            hi = min(hi, cfg.limits.voltage_max_V - 1.0)  # never creep past the limit
             for volts in range(math.ceil(lo), math.floor(hi) + 1):
                 imap = InputMap(cfg, float(volts), curves, points=2001)
                 step, _, _ = build_grip_step(compensator, imap, self.safety,
@@ -298,16 +299,13 @@ class Supervisor:
             if self._detect:  # scheduled: creep up until the ball is felt
                 self._f_avg += (fmeas - self._f_avg) * 0.05  # ~20-sample average
                 if self._f_avg > self.contact_threshold:
-                    self._felt(v)
-                    goal = self.approach_target
+                    self._felt(v)  # from the next tick: back to the grid volt, settle, GRIP
                 elif v >= goal:
                     self._latch(_FAULT, Fault.NO_CONTACT, "no contact")
                     return 0.0
                 else:  # fast to the start of the scheduled range, then slow
                     step = self.approach_step if v < self.schedule_lo else self.detect_step
                     v = min(goal, v + step)
-            if self._detect:
-                pass
             elif v < goal:
                 v = min(goal, v + self.approach_step)
             elif v > goal:
@@ -320,10 +318,11 @@ class Supervisor:
             if fmeas > self.f_max_raw:
                 self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
                 return 0.0
+            v = self.safety.apply(v, self.v_cmd)  # ramps are within limits; checked anyway
             self.v_cmd = v
             return v
         if st == _RELEASE:
-            v = max(0.0, self.v_cmd - self.approach_step)
+            v = self.safety.apply(max(0.0, self.v_cmd - self.approach_step), self.v_cmd)
             self.v_cmd = v
             if v == 0.0:
                 self.amp.disable()
