@@ -151,6 +151,7 @@ class Daemon:
         self.router.setsockopt(zmq.ROUTER_MANDATORY, 0)
         self.router.setsockopt(zmq.RCVHWM, 100)
         self.pub.setsockopt(zmq.SNDHWM, cfg.api.telemetry_hwm)
+        self._refuse_if_running(self.cmd_endpoint)
         self._bind(self.router, self.cmd_endpoint)
         self._bind(self.pub, self.tlm_endpoint)
         self.poller = zmq.Poller()
@@ -159,6 +160,24 @@ class Daemon:
             self.poller.register(self.auth.zap_socket, zmq.POLLIN)
 
     # ------------------------------------------------------------------ sockets
+    def _refuse_if_running(self, endpoint: str) -> None:
+        """A socket file left by a dead daemon is replaced; one a live daemon answers on is not
+        (two loops on one rig must never both command it)."""
+        path = _endpoint_path(endpoint)
+        if path is None or not path.exists():
+            return
+        probe = self.ctx.socket(zmq.DEALER)
+        probe.setsockopt(zmq.LINGER, 0)
+        try:
+            probe.connect(endpoint)
+            probe.send(b'{"v": 1, "cmd": "status"}')
+            alive = bool(probe.poll(300))
+        finally:
+            probe.close(0)
+        if alive:
+            self.ctx.destroy(0)
+            raise ConfigError(f"another gripperd is already serving {endpoint}")
+
     def _bind(self, sock: zmq.Socket, endpoint: str) -> None:
         path = _endpoint_path(endpoint)
         if path is not None:

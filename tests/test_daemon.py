@@ -174,3 +174,12 @@ def test_non_loopback_tcp_is_refused(tmp_path):
                        timeout=60)
     assert r.returncode == 2
     assert "CURVE" in r.stderr and r.stderr.count("\n") == 1
+
+
+def test_a_second_daemon_on_the_same_socket_is_refused(daemon):
+    proc, client, tmp = daemon
+    r = subprocess.run([sys.executable, "-m", "gripperd.cli", "run", "--config",
+                        str(tmp / "test.toml"), "--clock", "sim", "--seconds", "1"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "already serving" in r.stderr
+    assert client.request("status")["state"] == "IDLE"  # the first one is untouched
