@@ -65,6 +65,9 @@ class LoopEngine:
         t_wake = now()
         fill = tel.fill
         ticks0 = self.ticks
+        if compute is not None:  # the histogram's add, inlined (a method call is ~0.2 us)
+            c_counts, c_bin, c_last = compute.counts, compute.bin_ns, compute.last
+            c_max, c_total = compute.max_ns, compute.total_ns
         done = 0
         while done < max_ticks:
             done += 1
@@ -100,7 +103,12 @@ class LoopEngine:
                 tel.emit()
                 fill = 0
             if compute is not None:
-                compute.add(now() - t_wake)
+                dt_ns = now() - t_wake
+                i = dt_ns // c_bin
+                c_counts[i if i < c_last else c_last] += 1
+                c_total += dt_ns
+                if dt_ns > c_max:
+                    c_max = dt_ns
             if until is not None and done % check_every == 0:
                 tel.fill = fill
                 self.ticks = ticks0 + done
@@ -108,6 +116,9 @@ class LoopEngine:
                     break
         tel.fill = fill
         self.ticks = ticks0 + done
+        if compute is not None:
+            compute.n += done
+            compute.max_ns, compute.total_ns = c_max, c_total
         return done
 
     def flush(self) -> None:
