@@ -6,7 +6,6 @@ import json
 import shutil
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -33,6 +32,7 @@ from gripperd.messages import (
     reply_error,
     reply_ok,
 )
+from tests.zmq_fakes import ServedSocket
 
 STATUS: dict[str, Any] = {
     "state": "GRIP", "fault": "NONE", "tared": True, "tick": 123456, "t_s": 6.1728,
@@ -72,47 +72,33 @@ def default_handler(req: Any) -> bytes:
     return reply_ok(req.id, state="APPROACH")
 
 
-class FakeDaemon:
+class FakeDaemon(ServedSocket):
     """A ROUTER served by a thread: validates with parse_request, answers like gripperd."""
 
+    socket_type = zmq.ROUTER
+
     def __init__(self, endpoint: str, handler: Callable[[Any], bytes | list[bytes]]):
-        self.endpoint = endpoint
         self.handler = handler
         self.requests: list[Any] = []
         self.raw: list[list[bytes]] = []
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-        assert self._ready.wait(5.0)
+        super().__init__(endpoint)
 
-    def _serve(self) -> None:
-        sock = zmq.Context.instance().socket(zmq.ROUTER)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.bind(self.endpoint)
-        self._ready.set()
-        try:
-            while not self._stop.is_set():
-                if not sock.poll(20):
-                    continue
-                frames = sock.recv_multipart()
-                self.raw.append(frames)
-                ident, raw = frames[0], frames[-1]
-                try:
-                    req = parse_request(raw)
-                except ProtocolError as exc:
-                    replies: bytes | list[bytes] = reply_error(exc.request_id, exc.code, str(exc))
-                else:
-                    self.requests.append(req)
-                    replies = self.handler(req)
-                for reply in [replies] if isinstance(replies, bytes) else replies:
-                    sock.send_multipart([ident, reply])
-        finally:
-            sock.close(linger=0)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+    def serve(self, sock: zmq.Socket) -> None:
+        while not self._stop.is_set():
+            if not sock.poll(20):
+                continue
+            frames = sock.recv_multipart()
+            self.raw.append(frames)
+            ident, raw = frames[0], frames[-1]
+            try:
+                req = parse_request(raw)
+            except ProtocolError as exc:
+                replies: bytes | list[bytes] = reply_error(exc.request_id, exc.code, str(exc))
+            else:
+                self.requests.append(req)
+                replies = self.handler(req)
+            for reply in [replies] if isinstance(replies, bytes) else replies:
+                sock.send_multipart([ident, reply])
 
 
 @pytest.fixture
@@ -348,39 +334,25 @@ def test_telemetry_frame_dtype_from_header() -> None:
         decode_telemetry_frame(encode_telemetry(block)[:-8])
 
 
-class FakePublisher:
+class FakePublisher(ServedSocket):
     """A PUB served by a thread: a telemetry block then a status frame, every 20 ms."""
 
+    socket_type = zmq.PUB
+
     def __init__(self, endpoint: str, gap_every: int = 0):
-        self.endpoint = endpoint
         self.gap_every = gap_every
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-        assert self._ready.wait(5.0)
+        super().__init__(endpoint)
 
-    def _serve(self) -> None:
-        sock = zmq.Context.instance().socket(zmq.PUB)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.bind(self.endpoint)
-        self._ready.set()
+    def serve(self, sock: zmq.Socket) -> None:
         seq, i = 0, 0
-        try:
-            while not self._stop.is_set():
-                i += 1
-                if self.gap_every and i % self.gap_every == 0:
-                    seq += 3  # three samples "dropped"
-                sock.send(encode_telemetry(make_block(seq, 100)))
-                seq += 100
-                sock.send(encode_status(STATUS))
-                self._stop.wait(0.02)
-        finally:
-            sock.close(linger=0)
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+        while not self._stop.is_set():
+            i += 1
+            if self.gap_every and i % self.gap_every == 0:
+                seq += 3  # three samples "dropped"
+            sock.send(encode_telemetry(make_block(seq, 100)))
+            seq += 100
+            sock.send(encode_status(STATUS))
+            self._stop.wait(0.02)
 
 
 def test_subscriber_receives_both_topics(ipc_dir: Path) -> None:

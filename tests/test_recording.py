@@ -9,7 +9,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -28,6 +27,7 @@ from gripperd.messages import encode_telemetry, reply_ok
 from gripperd.report import design_report
 from gripperd.scenarios import run_scenario, step_summary
 from tests.test_ctl import FakeDaemon, default_handler
+from tests.zmq_fakes import ServedSocket
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCK = 200
@@ -72,40 +72,28 @@ def blocks_of(samples: np.ndarray) -> list[np.ndarray]:
     return [samples[i:i + BLOCK] for i in range(0, samples.size, BLOCK)]
 
 
-class BlockPublisher:
+class BlockPublisher(ServedSocket):
     """An XPUB served by a thread: once a subscriber has joined, publishes the blocks once,
     leaving out the indices in ``drop`` (a PUB would drop them at its high-water mark)."""
 
+    socket_type = zmq.XPUB
+
     def __init__(self, endpoint: str, blocks: list[np.ndarray], drop: tuple[int, ...] = ()):
-        self.endpoint = endpoint
         self.frames = [encode_telemetry(b) for i, b in enumerate(blocks) if i not in drop]
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._serve, daemon=True)
-        self._thread.start()
-        assert self._ready.wait(5.0)
+        super().__init__(endpoint)
 
-    def _serve(self) -> None:
-        sock = zmq.Context.instance().socket(zmq.XPUB)
-        sock.setsockopt(zmq.LINGER, 0)
+    def configure(self, sock: zmq.Socket) -> None:
         sock.setsockopt(zmq.SNDHWM, 0)
-        sock.bind(self.endpoint)
-        self._ready.set()
-        try:
-            while not self._stop.is_set():  # wait for the subscription
-                if sock.poll(20) and sock.recv()[:1] == b"\x01":
-                    break
-            for frame in self.frames:
-                if self._stop.is_set():
-                    break
-                sock.send(frame)
-            self._stop.wait()
-        finally:
-            sock.close(linger=0)
 
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(5.0)
+    def serve(self, sock: zmq.Socket) -> None:
+        while not self._stop.is_set():  # wait for the subscription
+            if sock.poll(20) and sock.recv()[:1] == b"\x01":
+                break
+        for frame in self.frames:
+            if self._stop.is_set():
+                break
+            sock.send(frame)
+        self._stop.wait()
 
 
 @pytest.fixture
