@@ -69,6 +69,18 @@ class ExperimentError(RuntimeError):
     """The experiment could not be carried out (refused command, left GRIP, lost samples...)."""
 
 
+def _first_hit(rows: np.ndarray, cond: Callable[[np.ndarray], np.ndarray], after_seq: int,
+               what: str) -> int | None:
+    """seq of the first row after ``after_seq`` meeting ``cond``; ExperimentError when the
+    rows show the supervisor latched (ESTOP/FAULT) instead."""
+    hit = np.flatnonzero(cond(rows) & (rows["seq"] > after_seq))
+    if hit.size:
+        return int(rows["seq"][hit[0]])
+    if np.any((rows["state"] == State.ESTOP) | (rows["state"] == State.FAULT)):
+        raise ExperimentError(f"{State(int(rows['state'][-1])).name} while waiting for {what}")
+    return None
+
+
 @dataclass(frozen=True)
 class Plan:
     step_V: float = DEFAULT_STEP_V
@@ -356,12 +368,9 @@ class SimDriver:
         while done < limit_ticks:
             rows = self._advance(self.CHUNK)
             done += rows.size
-            hit = np.flatnonzero(cond(rows) & (rows["seq"] > after_seq))
-            if hit.size:
-                return int(rows["seq"][hit[0]])
-            if np.any((rows["state"] == State.ESTOP) | (rows["state"] == State.FAULT)):
-                raise ExperimentError(f"{State(int(rows['state'][-1])).name} while waiting for "
-                                      f"{what}")
+            seq = _first_hit(rows, cond, after_seq, what)
+            if seq is not None:
+                return seq
         raise ExperimentError(f"{what} not reached within {limit_ticks / self.rate_Hz:g} s")
 
     def wait_seq(self, seq: int) -> None:
@@ -460,13 +469,9 @@ class DaemonDriver:
                 return int(block["seq"][hit[0]])
         start = max(after_seq, self.last_seq())
         while True:
-            block = self._next()
-            hit = np.flatnonzero(cond(block) & (block["seq"] > after_seq))
-            if hit.size:
-                return int(block["seq"][hit[0]])
-            if np.any((block["state"] == State.ESTOP) | (block["state"] == State.FAULT)):
-                raise ExperimentError(f"{State(int(block['state'][-1])).name} while waiting "
-                                      f"for {what}")
+            seq = _first_hit(self._next(), cond, after_seq, what)
+            if seq is not None:
+                return seq
             if self._last - start > limit_ticks:
                 raise ExperimentError(f"{what} not reached within "
                                       f"{limit_ticks / self.rate_Hz:g} s of loop time")
