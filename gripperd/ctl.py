@@ -726,24 +726,24 @@ def cmd_identify(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- parser
 
 
-def _positive_float(text: str) -> float:
+def _seconds(text: str, positive: bool) -> float:
+    """A number of seconds from the command line (finite; > 0 when ``positive``)."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text!r}")
+    if not math.isfinite(value) or (positive and value <= 0):
+        kind = "a positive number" if positive else "a number"
+        raise argparse.ArgumentTypeError(f"must be {kind} of seconds, not {text!r}")
     return value
+
+
+def _positive_float(text: str) -> float:
+    return _seconds(text, positive=True)
 
 
 def _finite_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a number of seconds, not {text!r}")
-    return value
+    return _seconds(text, positive=False)
 
 
 def _positive_int(text: str) -> int:
