@@ -88,7 +88,6 @@ class InputMap:
             ug = np.linspace(0.0, float(psi[-1]), points)
             self._u_step = float(ug[1] - ug[0])
             self._v_tab = np.interp(ug, psi, vg).tolist()
-            self.u_max = float(psi[-1])
         # below the touch (and for "quadratic"): u = q (V^2 - V0^2), slope0 at V0
         self.q = self.slope0 / (2.0 * v0)
 

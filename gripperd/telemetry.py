@@ -46,12 +46,10 @@ class TelemetryBuffer:
         self.buf = bytearray(self.row.size * rows)
         self.fill = 0
         self.sink = sink
-        self.blocks = 0
 
     def emit(self) -> None:
         """Hand the filled part over (a copy) and start a new block."""
         if self.fill and self.sink is not None:
             self.sink(np.frombuffer(bytes(self.buf[: self.fill * self.row.size]),
                                     dtype=self.dtype))
-        self.blocks += 1
         self.fill = 0
