@@ -35,24 +35,28 @@ class LqgCompensator:
 
     ``update(y, r)`` does the measurement update and returns the control deviation u (volts);
     ``predict(u_applied)`` does the time update.  ``s[:n]`` holds x (posterior after ``update``,
-    prior after ``predict``) and ``s[n]`` the force estimate of the last update.
+    prior after ``predict``) and ``s[n]`` the force estimate of the last update; ``m`` the
+    measurement-update gain in use (``set_gain`` switches it, bumplessly: the state carries over).
     """
 
     def __init__(self, d: Design):
         A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
-        Cy, M, Kc = d.Cy.ravel(), d.M.ravel(), d.Kc.ravel()
+        Cy, Kc = d.Cy.ravel(), d.Kc.ravel()
         n = A.shape[0]
         self.n = n
         self.design = d
         self.s: list[float] = [0.0] * (n + 1)
+        # the measurement-update gain, switched in place between the design's gain stages
+        self.m: list[float] = [float(v) for v in d.M.ravel()]
         x = [f"x{i}" for i in range(n)]
         load = "; ".join(f"x{i} = s[{i}]" for i in range(n))
         store = "; ".join(f"s[{i}] = x{i}" for i in range(n))
         lines = [
-            "def update(y, r, s=s):",
+            "def update(y, r, s=s, m=m):",
             f"    {load}",
             f"    e = y - ({_dot(Cy, x)})",
-            *(f"    x{i} += {float(M[i])!r}*e" for i in range(n)),
+            f"    {', '.join(f'm{i}' for i in range(n))}, = m",
+            *(f"    x{i} += m{i}*e" for i in range(n)),
             f"    {store}",
             f"    s[{n}] = {_dot(C, x)}",
             f"    return -({_dot(Kc, x)}) + {float(d.Lc)!r}*r",
@@ -62,7 +66,7 @@ class LqgCompensator:
             *(f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'u'])}" for i in range(n)),
         ]
         self.source = "\n".join(lines) + "\n"
-        namespace: dict[str, object] = {"s": self.s}
+        namespace: dict[str, object] = {"s": self.s, "m": self.m}
         exec(compile(self.source, "<lqg-tick>", "exec"), namespace)  # noqa: S102 - generated here
         self.update: Callable[[float, float], float] = namespace["update"]  # type: ignore[assignment]
         self.predict: Callable[[float], None] = namespace["predict"]  # type: ignore[assignment]
@@ -71,6 +75,12 @@ class LqgCompensator:
     @property
     def force_estimate(self) -> float:
         return self.s[self.n]
+
+    def set_gain(self, M: tuple[float, ...] | list[float]) -> None:
+        """Use measurement-update gain ``M`` from the next update on (in place, no allocation)."""
+        if len(M) != self.n:
+            raise ValueError(f"gain has {len(M)} entries, the state {self.n}")
+        self.m[:] = M
 
     def state(self) -> list[float]:
         return self.s[: self.n]
@@ -88,11 +98,15 @@ class MatrixCompensator:
     def __init__(self, d: Design):
         self.d = d
         self.x = np.zeros((d.model.A.shape[0], 1))
+        self.M = d.M.copy()
         self.force_estimate = 0.0
+
+    def set_gain(self, M: tuple[float, ...] | list[float]) -> None:
+        self.M = np.asarray(M, dtype=float).reshape(-1, 1)
 
     def update(self, y: float, r: float) -> float:
         d = self.d
-        self.x = self.x + d.M * (y - (d.Cy @ self.x)[0, 0])
+        self.x = self.x + self.M * (y - (d.Cy @ self.x)[0, 0])
         self.force_estimate = (d.model.C @ self.x)[0, 0]
         return float((-d.Kc @ self.x)[0, 0] + d.Lc * r)
 

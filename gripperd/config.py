@@ -129,7 +129,19 @@ class DesignParams(_Frozen):
     # "disturbance_observer": the estimator also estimates a constant input disturbance and the
     # control law cancels it (offset-free, beyond the paper); "none": the paper's LQG
     offset_free: Literal["none", "disturbance_observer"] = "none"
-    disturbance_variance_V2: Positive = 1e-4  # random-walk variance per sample of d (tuning)
+    # d is modelled as a random walk.  After each reference change the estimator learns it fast
+    # (variance per sample disturbance_acquire_variance_V2 while the reference moves and for
+    # disturbance_acquire_s more), then each following stage lasts twice as long with the
+    # variance divided by disturbance_stage_ratio; disturbance_learn_s after the move it keeps
+    # disturbance_variance_V2 for good (the long memory of the hold)
+    disturbance_variance_V2: Positive = 1e-10
+    disturbance_acquire_variance_V2: Positive = 0.02
+    disturbance_acquire_s: Positive = 1e-3
+    disturbance_stage_ratio: Annotated[float, Field(gt=1.0, le=1e3)] = 8.0
+    disturbance_learn_s: Positive = 0.04
+    # true: TARE measures the readout noise and the Kalman gain of the nearest precomputed
+    # measurement variance (0.25x to 32x the configured one) is used; false: the configured one
+    noise_adaptive: bool = False
     # "contact": approach until the ball is felt, and grip at that voltage with the input map of
     # the nonlinear model for that operating point (gain scheduling); "none": grip at V_in0
     schedule: Literal["none", "contact"] = "none"
@@ -144,6 +156,10 @@ class LimitParams(_Frozen):
     force_max_N: Annotated[float, Field(gt=0.0, le=120e-6, allow_inf_nan=False)]
     approach_slew_V_per_s: Positive
     force_ramp_N_per_s: NonNegative  # 0: the reference steps (the paper's experiment)
+    # the shape of a reference change at force_ramp_N_per_s: "linear" ramps at that rate;
+    # "smooth" moves along the minimum-jerk curve over the same time (no corner at either end,
+    # so a model gain error shows as a lag or lead during the move instead of an overshoot)
+    force_profile: Literal["linear", "smooth"] = "linear"
     contact_threshold_N: Positive = 1e-6  # scheduled approach: the ball is felt (filtered)
     detect_slew_V_per_s: Positive = 500.0  # scheduled approach: slower, so the touch is gentle
 

@@ -72,6 +72,28 @@ def estimator_covariances(A: np.ndarray, Cy: np.ndarray, M: np.ndarray, Qw: np.n
     return prior, post
 
 
+NOISE_LEVELS = tuple(2.0 ** (k / 2) for k in range(-4, 11))
+"""Measurement variances (times the configured one, 0.25 to 32 in steps of sqrt 2) a
+noise-adaptive design has gains for: the one used is within 19 % of the variance measured."""
+
+
+@dataclass(frozen=True)
+class GainStage:
+    """One stage of the estimator's gain schedule: ``M`` for ``ticks`` ticks (0: for good)."""
+
+    ticks: int
+    M: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class GainSchedule:
+    """The measurement-update gains for one measurement noise variance, stage by stage from a
+    reference change (one stage, for good, unless the design is offset-free)."""
+
+    measurement_variance_V2: float
+    stages: tuple[GainStage, ...]
+
+
 @dataclass(frozen=True)
 class Design:
     """Everything the runtime compensator and the reports need, computed once."""
@@ -94,6 +116,16 @@ class Design:
     Qw: np.ndarray  # process noise covariance (B B^T var(v_input), + the disturbance's)
     steady_state_per_volt: np.ndarray  # x at rest under a constant input of 1 V (d = 0)
     closed_loop: StepFigures = field(compare=False)
+    # one schedule per measurement variance the runtime may select (index nominal_schedule:
+    # the configured one, whose last stage is M)
+    gain_schedules: tuple[GainSchedule, ...] = field(default=(), compare=False)
+    nominal_schedule: int = 0
+
+    def schedule_for(self, measurement_variance_V2: float) -> int:
+        """Index of the gain schedule nearest (in log) to a measured variance."""
+        rv = max(measurement_variance_V2, 1e-300)
+        return int(np.argmin([abs(np.log(g.measurement_variance_V2 / rv))
+                              for g in self.gain_schedules]))
 
     @property
     def predictor_gain(self) -> np.ndarray:
@@ -182,18 +214,27 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
     Rv = cfg.noise.measurement_variance_V2
     QN = np.diag(noise_var)
     Qw = G @ QN @ G.T
-    _, P_opt, _ = control.dlqe(model.A, G, Cy, QN, np.array([[Rv]]))
-    P_opt = np.asarray(P_opt)
-    M_opt = P_opt @ Cy.T / float((Cy @ P_opt @ Cy.T)[0, 0] + Rv)
+    M_opt = measurement_update_gain(model, G, Cy, QN, Rv)
     if cfg.design.kalman == "paper":
-        if n != n0:
-            raise ValueError("the paper's printed Kalman gain has no delay or disturbance "
-                             "states; use kalman = 'dare'")
+        if n != n0 or cfg.design.noise_adaptive:
+            raise ValueError("the paper's printed Kalman gain is for one noise level and has no "
+                             "delay or disturbance states; use kalman = 'dare'")
         M = np.asarray(cfg.design.paper_kalman_gain, dtype=float).reshape(n, 1)
         source_k = "paper's printed Ke (preset)"
+        schedules = (GainSchedule(Rv, (GainStage(0, tuple(M.ravel().tolist())),)),)
+        nominal = 0
     else:
         M = M_opt
         source_k = "steady-state DARE from the noise covariances"
+        levels = NOISE_LEVELS if cfg.design.noise_adaptive else (1.0,)
+        schedules = tuple(GainSchedule(Rv * f, _stages(cfg, model, G, Cy, QN, Rv * f,
+                                                       offset_free))
+                          for f in levels)
+        nominal = levels.index(1.0)
+        if offset_free:
+            source_k += ", staged after each reference change"
+        if cfg.design.noise_adaptive:
+            source_k += ", for the variance measured at TARE"
     P_prior, P_post = estimator_covariances(model.A, Cy, M, Qw, Rv)
 
     ticks = int(round(0.02 / model.dt))
@@ -203,4 +244,43 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
                   operating_voltage_V=cfg.design.operating_voltage_V, sensitivity_N_per_V=S_n,
                   Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
                   kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
-                  closed_loop=figures, Rv=Rv, Qw=Qw, steady_state_per_volt=steady)
+                  closed_loop=figures, Rv=Rv, Qw=Qw, steady_state_per_volt=steady,
+                  gain_schedules=schedules, nominal_schedule=nominal)
+
+
+def measurement_update_gain(model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN: np.ndarray,
+                            Rv: float) -> np.ndarray:
+    """The steady-state Kalman filter's measurement-update gain M = P- Cy^T (Cy P- Cy^T + Rv)^-1
+    (``control.dlqe`` solves the Riccati equation for the prior covariance P-)."""
+    _, P, _ = control.dlqe(model.A, G, Cy, QN, np.array([[Rv]]))
+    P = np.asarray(P)
+    return P @ Cy.T / float((Cy @ P @ Cy.T)[0, 0] + Rv)
+
+
+def _stages(cfg: Config, model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN: np.ndarray,
+            Rv: float, offset_free: bool) -> tuple[GainStage, ...]:
+    """The gain stages for one measurement variance.
+
+    Offset-free: the disturbance d is learnt fast after a reference change and then with an
+    ever longer memory, a stepwise approximation of the time-varying filter of a constant d
+    (each stage a steady-state gain; the state carries over, so a switch is bumpless).
+    """
+    def gain(q_d: float | None) -> tuple[float, ...]:
+        qn = QN.copy()
+        if q_d is not None:
+            qn[-1, -1] = q_d
+        return tuple(measurement_update_gain(model, G, Cy, qn, Rv).ravel().tolist())
+
+    if not offset_free:
+        return (GainStage(0, gain(None)),)
+    p = cfg.design
+    stages = []
+    q, ticks = p.disturbance_acquire_variance_V2, max(1, round(p.disturbance_acquire_s / model.dt))
+    left = max(1, round(p.disturbance_learn_s / model.dt))
+    while q > p.disturbance_variance_V2 and left > 0:
+        ticks = min(ticks, left)
+        stages.append(GainStage(ticks, gain(q)))
+        left -= ticks
+        q, ticks = q / p.disturbance_stage_ratio, 2 * ticks
+    stages.append(GainStage(0, gain(p.disturbance_variance_V2)))
+    return tuple(stages)

@@ -10,7 +10,8 @@ Signature: ``step(y, r, v_prev) -> v`` with y the Vout deviation (V), r the forc
 deviation (N) and v_prev the voltage commanded last tick; returns the voltage to command, or nan
 when the control law produced a non-finite value (the caller faults and re-initialises the
 estimator before any later GRIP).  State: the compensator's list ``s`` (``s[:n]`` the prior for
-the next tick, ``s[n]`` the force estimate of this one) and ``counts = [clamped, slewed]``.
+the next tick, ``s[n]`` the force estimate of this one), its gain list ``m`` (the stage in use)
+and ``counts = [clamped, slewed]``.
 """
 
 from __future__ import annotations
@@ -36,15 +37,16 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
     is shared: the steps of several operating points count into one list)."""
     d = comp.design
     A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
-    Cy, M, Kc = d.Cy.ravel(), d.M.ravel(), d.Kc.ravel()
+    Cy, Kc = d.Cy.ravel(), d.Kc.ravel()
     n = comp.n
     x = [f"x{i}" for i in range(n)]
     v0 = imap.v0
     lines = [
-        "def step(y, r, v_prev, s=s, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
+        "def step(y, r, v_prev, s=s, m=m, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
         "    " + "; ".join(f"x{i} = s[{i}]" for i in range(n)),
         f"    e = y - ({_dot(Cy, x)})",
-        *(f"    x{i} += {_lit(M[i])}*e" for i in range(n)),
+        f"    {', '.join(f'm{i}' for i in range(n))}, = m",
+        *(f"    x{i} += m{i}*e" for i in range(n)),
         "    " + "; ".join(f"s[{i}] = x{i}" for i in range(n)),
         f"    s[{n}] = {_dot(C, x)}",
         f"    u = -({_dot(Kc, x)}) + {_lit(d.Lc)}*r",
@@ -113,7 +115,7 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
     lines.append("    return v")
     source = "\n".join(lines) + "\n"
     counts = counts if counts is not None else [0, 0]
-    ns: dict[str, object] = {"s": comp.s, "counts": counts, "vt": imap._v_tab,
+    ns: dict[str, object] = {"s": comp.s, "m": comp.m, "counts": counts, "vt": imap._v_tab,
                              "ut": imap._u_tab, "sqrt": math.sqrt}
     exec(compile(source, "<grip-step>", "exec"), ns)  # noqa: S102 - generated here
     return ns["step"], counts, source  # type: ignore[return-value]

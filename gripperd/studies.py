@@ -1,11 +1,17 @@
-"""Studies beyond the paper, on the simulated rig: `gripperd simulate robustness`.
+"""Studies beyond the paper, on the simulated rig: `gripperd simulate robustness` and `sweep`.
 
 The paper's LQG has no integral action, so any difference between the plant and its model leaves
 a static force error.  The offset-free design (``design.offset_free = "disturbance_observer"``)
 adds one integrating state to the Kalman filter, a constant input disturbance d, and subtracts
 its estimate in the control law: u = -Kc x - d + Lc r.  The estimator is fed the voltage actually
-applied, so d cannot wind up against the voltage limits (the anti-windup is structural).  The
-reference is ramped (``limits.force_ramp_N_per_s``) so the integrator can follow the transient.
+applied, so d cannot wind up against the voltage limits (the anti-windup is structural).
+
+What d is allowed to do is the whole design (docs/model.md, "Offset-free tracking"): a model
+error shows when the force moves, so after each reference change the filter learns d fast and
+then with an ever longer memory (gain stages, each a steady-state DARE gain); 40 ms later d is
+all but frozen, so a slowly drifting sensor offset is not followed.  The filter's measurement
+variance is the one TARE measured (``design.noise_adaptive``), and the reference moves along a
+1 ms minimum-jerk curve (no corner for the learning to overshoot at).
 
 The table runs the same 10 µN step (the `step` scenario) for both designs under each mismatch.
 """
@@ -30,8 +36,11 @@ MISMATCHES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("worst-case noise", {"noise_profile": "worst_case"}),
 )
 
-OFFSET_FREE = {"offset_free": "disturbance_observer", "disturbance_variance_V2": 4e-4}
-OFFSET_FREE_RAMP_N_PER_S = 2.5e-3  # 10 uN in 4 ms
+OFFSET_FREE_DESIGN = {"offset_free": "disturbance_observer", "noise_adaptive": True}
+OFFSET_FREE_LIMITS = {"force_ramp_N_per_s": 1e-2, "force_profile": "smooth"}  # 10 uN in 1 ms
+# F0 matters little with integral action; a shorter settle makes the tare younger at the grip
+# (a drifting sensor's offset since the tare is the one error no sensor-based loop can see)
+OFFSET_FREE_LOOP = {"settle_s": 0.02}
 
 FIGURES = ("force_error_mean_N", "overshoot_pct", "t95_ms", "v_dev_peak_V")
 
@@ -39,8 +48,9 @@ FIGURES = ("force_error_mean_N", "overshoot_pct", "t95_ms", "v_dev_peak_V")
 def offset_free(cfg: Config) -> Config:
     """The offset-free variant of a configuration (same model, weights and noise)."""
     return cfg.model_copy(update={
-        "design": cfg.design.model_copy(update=OFFSET_FREE),
-        "limits": cfg.limits.model_copy(update={"force_ramp_N_per_s": OFFSET_FREE_RAMP_N_PER_S}),
+        "design": cfg.design.model_copy(update=OFFSET_FREE_DESIGN),
+        "limits": cfg.limits.model_copy(update=OFFSET_FREE_LIMITS),
+        "loop": cfg.loop.model_copy(update=OFFSET_FREE_LOOP),
     })
 
 

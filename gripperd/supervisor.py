@@ -85,15 +85,31 @@ class Supervisor:
         # the raw measurement may exceed F_max by noise alone; trip on it only well beyond that
         self.f_max_raw = self.f_max + 10.0 * max(rms, worst)
         margin = cfg.readout.saturation_margin_V
+        self.vout_ref = cfg.readout.offset_V  # TARE sums deviations from it (no cancellation)
         self.vout_lo = cfg.readout.adc_min_V + margin
         self.vout_hi = cfg.readout.adc_max_V - margin
         self.approach_step = cfg.limits.approach_slew_V_per_s * dt
         self.ramp_step = cfg.limits.force_ramp_N_per_s * dt
+        self.smooth = cfg.limits.force_profile == "smooth" and self.ramp_step > 0.0
+        # smooth profile: from _p_from to _p_to over _p_n ticks, _p_k of them done
+        self._p_from = self._p_to = 0.0
+        self._p_k = self._p_n = 0
         self.tare_ticks = max(1, round(cfg.loop.tare_s / dt))
         self.settle_ticks = max(1, round(cfg.loop.settle_s / dt))
         n = compensator.n
         self._n = n
         self._s = compensator.s
+        # the estimator's gain schedule (gripperd/design.py): one per measurement variance,
+        # stages restarted at every reference change; TARE selects the variance when adaptive
+        d = compensator.design
+        self._schedules = d.gain_schedules
+        self.noise_adaptive = cfg.design.noise_adaptive
+        self.gain_level = d.nominal_schedule
+        self._stages = self._schedules[self.gain_level].stages if self._schedules else ()
+        self._stage = 0
+        self._stage_left = 0  # ticks until the next stage (0: in the last one, for good)
+        self.tare_noise_V = math.nan  # Vout rms measured by the last TARE
+        self._acc2 = 0.0
         # mutable state, all scalars
         self.state = _IDLE
         self.fault = Fault.NONE
@@ -141,7 +157,7 @@ class Supervisor:
         self._start_tare(grip_after=False)
 
     def _start_tare(self, grip_after: bool) -> None:
-        self._acc, self._count, self._grip_after = 0.0, 0, grip_after
+        self._acc, self._acc2, self._count, self._grip_after = 0.0, 0.0, 0, grip_after
         self._to(_TARE, "tare")
 
     def cmd_grip(self, force_N: float) -> None:
@@ -149,11 +165,14 @@ class Supervisor:
         self._blocked()
         force = self._check_force(force_N)
         st = self.state
-        self.target = force
-        self.approach_target = self.v0
         if st == _GRIP:
+            if force != self.target or self.open_loop:
+                self._restart_gain(force)
+            self.target = force
             self.open_loop = False
             return
+        self.target = force
+        self.approach_target = self.v0
         if st == _TARE or (st == _APPROACH and self._grip_after):
             self._grip_after = True
             return
@@ -194,6 +213,8 @@ class Supervisor:
         force = self._check_force(force_N)
         if not (self.state == _GRIP or self._grip_after):
             raise CommandError("bad_state", "setpoint only while gripping; use grip")
+        if self.state == _GRIP and (force != self.target or self.open_loop):
+            self._restart_gain(force)
         self.target = force
         self.open_loop = False
 
@@ -272,7 +293,16 @@ class Supervisor:
             ref = self.reference
             tgt = self.target
             step = self.ramp_step
-            if step == 0.0 or abs(tgt - ref) <= step:
+            if self.smooth:
+                if tgt != self._p_to:  # a new target: move from where the reference is now
+                    self._p_from, self._p_to, self._p_k = ref, tgt, 0
+                    self._p_n = max(1, math.ceil(abs(tgt - ref) / step))
+                if self._p_k < self._p_n:
+                    self._p_k += 1
+                    p = self._p_k / self._p_n
+                    ref = tgt if p == 1.0 else self._p_from + (tgt - self._p_from) * p * p * p * (
+                        10.0 + p * (6.0 * p - 15.0))
+            elif step == 0.0 or abs(tgt - ref) <= step:
                 ref = tgt
             else:
                 ref = ref + step if tgt > ref else ref - step
@@ -283,6 +313,10 @@ class Supervisor:
                 v = self._open_loop_step((fmeas - f0) / s_n, ref - f0)
             else:
                 v = self._grip_step((fmeas - f0) / s_n, ref - f0, self.v_cmd)
+                if self._stage_left:
+                    self._stage_left -= 1
+                    if not self._stage_left:
+                        self._next_stage()
             if v != v:
                 self._latch(_FAULT, Fault.NONFINITE, "control")
                 return 0.0
@@ -329,10 +363,16 @@ class Supervisor:
                 self._to(_IDLE, "released")
             return v
         if st == _TARE:
-            self._acc += vout
+            dv = vout - self.vout_ref
+            self._acc += dv
+            self._acc2 += dv * dv
             self._count += 1
             if self._count >= self.tare_ticks:
-                self.tare_V = self._acc / self._count
+                mean = self._acc / self._count
+                self.tare_V = self.vout_ref + mean
+                self.tare_noise_V = math.sqrt(max(0.0, self._acc2 / self._count - mean * mean))
+                if self.noise_adaptive:
+                    self._select_noise_level(self.tare_noise_V ** 2)
                 self.tared = True
                 if self._grip_after:
                     self._start_approach(grip_after=True)
@@ -342,6 +382,32 @@ class Supervisor:
             return 0.0
         self.v_cmd = 0.0
         return 0.0
+
+    def _restart_gain(self, target: float) -> None:
+        """A reference change to ``target``: the estimator's gain schedule from its first stage,
+        which lasts as long as the reference moves and then its own time."""
+        self._stage = -1
+        self._next_stage()
+        if self._stage_left and self.ramp_step > 0.0:
+            self._stage_left += math.ceil(abs(target - self.reference) / self.ramp_step)
+
+    def _next_stage(self) -> None:
+        stages = self._stages
+        if not stages:
+            return
+        i = min(self._stage + 1, len(stages) - 1)
+        self._stage = i
+        self.comp.set_gain(stages[i].M)
+        self._stage_left = stages[i].ticks
+
+    def _select_noise_level(self, variance_V2: float) -> None:
+        """Use the gain schedule of the variance nearest to the one TARE measured."""
+        level = self.comp.design.schedule_for(variance_V2)
+        self.gain_level = level
+        self._stages = self._schedules[level].stages
+        self._stage = len(self._stages) - 1
+        self._stage_left = 0
+        self.comp.set_gain(self._stages[-1].M)
 
     def _open_loop_step(self, y: float, r: float) -> float:
         """GRIP with the voltage held at V_in0 + dV: estimate, safety, predict (rare path)."""
@@ -365,7 +431,10 @@ class Supervisor:
         """Bumpless: estimator at the steady state of V = V_in0, reference from F0."""
         self.f0 = f0
         self.reference = f0
+        self._p_from = self._p_to = f0
+        self._p_k = self._p_n = 0
         self.comp.reset(self.v_cmd - self.v0)
+        self._restart_gain(self.target)
         self.force_est = f0
         self._grip_after = False
         self.open_loop = False
