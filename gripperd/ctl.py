@@ -166,6 +166,8 @@ def format_status(s: dict[str, Any], endpoint: str) -> str:
         f"reference {format_force(_get(s, 'reference_N'))}   "
         f"target {format_force(_get(s, 'target_N'))}",
         f"voltage     {format_voltage(_get(s, 'voltage_V'))}",
+        f"noise       at tare {format_force(_get(s, 'tare_noise_N'))} rms   estimator for "
+        f"{_number(_get(s, 'estimator_noise_factor'), '.3g')}x the configured variance",
         f"loop        {_number(_get(loop, 'rate_Hz'))} Hz, clock {_text(_get(loop, 'clock'))}, "
         f"tick {_number(_get(s, 'tick'), 'd')}, t {format_duration(_get(s, 't_s'))}, "
         f"degraded {_text(_get(loop, 'degraded'))}",

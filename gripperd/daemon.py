@@ -303,6 +303,10 @@ class Daemon:
             "state": State(sup.state).name,
             "fault": sup.fault.name,
             "tared": sup.tared,
+            # the readout noise the last TARE measured (force rms) and the estimator's variance
+            # in use, as a multiple of the configured one (noise-adaptive designs select it)
+            "tare_noise_N": _num(sup.tare_noise_V * sup.s_n),
+            "estimator_noise_factor": sup.noise_factor,
             "tick": self.engine.ticks,
             "t_s": self.engine.ticks * self.engine.period_s,
             "reference_N": sup.reference,

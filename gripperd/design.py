@@ -98,7 +98,7 @@ class GainSchedule:
 class Design:
     """Everything the runtime compensator and the reports need, computed once."""
 
-    model: StateSpace
+    model: StateSpace  # the estimator's model: the plant, plus d when offset-free
     model_source: str
     operating_voltage_V: float
     sensitivity_N_per_V: float
@@ -120,6 +120,12 @@ class Design:
     # the configured one, whose last stage is M)
     gain_schedules: tuple[GainSchedule, ...] = field(default=(), compare=False)
     nominal_schedule: int = 0
+    plant: StateSpace | None = field(default=None, compare=False)  # model without d
+
+    @property
+    def plant_model(self) -> StateSpace:
+        """The controlled plant (with any delay line, without the disturbance state)."""
+        return self.plant if self.plant is not None else self.model
 
     def schedule_for(self, measurement_variance_V2: float) -> int:
         """Index of the gain schedule nearest (in log) to a measured variance."""
@@ -245,7 +251,7 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
                   Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
                   kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
                   closed_loop=figures, Rv=Rv, Qw=Qw, steady_state_per_volt=steady,
-                  gain_schedules=schedules, nominal_schedule=nominal)
+                  gain_schedules=schedules, nominal_schedule=nominal, plant=plant)
 
 
 def measurement_update_gain(model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN: np.ndarray,

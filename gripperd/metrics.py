@@ -54,6 +54,20 @@ def step_figures(t: np.ndarray, force: np.ndarray, f0: float, target: float,
     )
 
 
+LOWPASS_HZ = 1000.0
+"""Below the arms' modes (~1.8 kHz): what is left is the force the controller moves."""
+
+
+def lowpass_force(force: np.ndarray, rate_Hz: float, cutoff_Hz: float = LOWPASS_HZ) -> np.ndarray:
+    """Zero-phase 4th-order Butterworth low-pass of a force record (no lag, so peaks stay put)."""
+    import scipy.signal
+
+    if len(force) < 30:
+        return np.asarray(force, dtype=float)
+    sos = scipy.signal.butter(4, cutoff_Hz, fs=rate_Hz, output="sos")
+    return scipy.signal.sosfiltfilt(sos, force)
+
+
 def noise_reduction(estimate_error: np.ndarray, measurement_error: np.ndarray) -> float:
     """1 - std(F_hat - F) / std(F_meas - F), as a fraction."""
     return float(1.0 - np.std(estimate_error) / np.std(measurement_error))

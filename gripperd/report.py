@@ -22,7 +22,7 @@ def design_report(cfg: Config, d: Design) -> dict[str, Any]:
     v0 = d.operating_voltage_V
     k_poly, s_poly = act.tangent_terms(v0, "polynomial")
     k_solve, s_solve = act.tangent_terms(v0, "solve")
-    modes = d.model.modes()
+    modes = d.plant_model.modes()
     return {
         "model_source": d.model_source,
         "operating_voltage_V": v0,
@@ -30,7 +30,7 @@ def design_report(cfg: Config, d: Design) -> dict[str, Any]:
         "A": _mat(d.model.A),
         "B": _mat(d.model.B.ravel()),
         "C": _mat(d.model.C.ravel()),
-        "dc_gain_N_per_V": d.model.dc_gain(),
+        "dc_gain_N_per_V": d.plant_model.dc_gain(),
         "modes": [{"frequency_Hz": f, "damping_ratio": z} for f, z in modes],
         "Q_diag": _mat(np.diag(d.Q)),
         "R": float(d.R[0, 0]),
@@ -41,6 +41,11 @@ def design_report(cfg: Config, d: Design) -> dict[str, Any]:
         "kalman_gain": _mat(d.M.ravel()),
         "kalman_predictor_gain": _mat(d.predictor_gain.ravel()),
         "estimator_pole_radius_max": float(np.max(np.abs(d.estimator_poles()))),
+        # the gains stage by stage from a reference change, for the configured noise variance
+        "gain_stages": [{"duration_s": st.ticks * d.model.dt, "kalman_gain": list(st.M)}
+                        for st in d.gain_schedules[d.nominal_schedule].stages]
+        if d.gain_schedules else [],
+        "noise_levels": [g.measurement_variance_V2 / d.Rv for g in d.gain_schedules],
         "closed_loop": d.closed_loop.as_dict(),
         "estimate_error_std_N": d.estimate_error_std_N,
         "measurement_std_N": d.measurement_std_N,
@@ -65,6 +70,22 @@ def design_report(cfg: Config, d: Design) -> dict[str, Any]:
 
 def _vec(values: list[float], fmt: str = "{:+.4f}") -> str:
     return "[" + ", ".join(fmt.format(v) for v in values) + "]"
+
+
+def _stages_text(r: dict[str, Any]) -> list[str]:
+    """The offset-free gain stages and the noise levels, when there is more than one gain."""
+    lines = []
+    stages = r.get("gain_stages", [])
+    if len(stages) > 1:
+        parts = [f"{st['kalman_gain'][-1]:.3g}"
+                 + (f" for {st['duration_s'] * 1e3:g} ms" if st["duration_s"] else " then")
+                 for st in stages]
+        lines.append(f"  d gain stages    {', '.join(parts)}  (first: + the reference move)")
+    levels = r.get("noise_levels", [])
+    if len(levels) > 1:
+        lines.append(f"  noise-adaptive   gains for {levels[0]:g}x to {levels[-1]:g}x the variance"
+                     f" ({len(levels)} levels), chosen by TARE")
+    return lines
 
 
 def format_design(r: dict[str, Any]) -> str:
@@ -100,6 +121,7 @@ def format_design(r: dict[str, Any]) -> str:
         f"  M (update)       {_vec(r['kalman_gain'])}",
         f"  A M (predictor)  {_vec(r['kalman_predictor_gain'])}",
         f"  max |pole|       {r['estimator_pole_radius_max']:.5f}",
+        *_stages_text(r),
         f"  estimate std     {r['estimate_error_std_N'] * 1e6:.4f} uN"
         f"  (raw {r['measurement_std_N'] * 1e6:.4f} uN: optimum noise reduction"
         f" {r['noise_reduction_optimum_pct']:.1f} %)",

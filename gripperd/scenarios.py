@@ -27,7 +27,7 @@ from gripperd.actuation import InputMap
 from gripperd.config import Config
 from gripperd.design import Design, estimator_covariances
 from gripperd.engine import LoopEngine, Recorder
-from gripperd.metrics import noise_reduction, step_figures
+from gripperd.metrics import lowpass_force, noise_reduction, overshoot_pct, step_figures
 from gripperd.physics import Actuator
 from gripperd.supervisor import State
 
@@ -141,6 +141,9 @@ def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> di
     f_true = g["force_ifm_N"]
     # the voltage excursion from the operating point (V_in0, or the scheduled contact voltage)
     fig = step_figures(t, f_true, f0, target, g["voltage_cmd_V"] - g["voltage_cmd_V"][0])
+    # the same peak without the arms' ~1.8 kHz ringing (the amplifier's noise excites it in any
+    # design): the controller's own overshoot
+    lowpass = overshoot_pct(lowpass_force(f_true, cfg.loop.rate_Hz), f0, target)
     steady = g[t >= 0.03]
     err_true = steady["force_ifm_N"] - steady["reference_N"]
     est_err = steady["force_est_N"] - steady["force_ifm_N"]
@@ -155,6 +158,7 @@ def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> di
         "operating_voltage_V": float(g["voltage_cmd_V"][0]),
         "contact_force_N": f0,
         **fig.as_dict(),
+        "overshoot_lowpass_pct": lowpass,
         "force_error_mean_N": float(np.mean(err_true)),
         "estimate_error_max_N": float(np.max(np.abs(est_err))),
         "estimate_error_mean_N": float(np.mean(est_err)),
@@ -179,7 +183,8 @@ def format_step(s: dict[str, Any]) -> str:
         row("reference", f"{s['reference_N'] * 1e6:.2f} uN", f"(contact force F0 "
             f"{s['contact_force_N'] * 1e6:+.3f} uN)"),
         row("t95", f"{s['t95_ms']:.2f} ms", "bound <= 6 ms"),
-        row("overshoot", f"{s['overshoot_pct']:.2f} %", "bound <= 2 %"),
+        row("overshoot", f"{s['overshoot_pct']:.2f} %",
+            f"bound <= 2 % ({s['overshoot_lowpass_pct']:.2f} % below 1 kHz)"),
         row("|dV| peak", f"{s['v_dev_peak_V']:.2f} V", "bound <= 10 V"),
         row("mean error", f"{s['force_error_mean_N'] * 1e6:+.4f} uN", "bound |.| <= 0.1 uN"),
         row("est. max err", f"{s['estimate_error_max_N'] * 1e6:.4f} uN", "bound <= 0.15 uN"),

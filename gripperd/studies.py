@@ -42,7 +42,8 @@ OFFSET_FREE_LIMITS = {"force_ramp_N_per_s": 1e-2, "force_profile": "smooth"}  # 
 # (a drifting sensor's offset since the tare is the one error no sensor-based loop can see)
 OFFSET_FREE_LOOP = {"settle_s": 0.02}
 
-FIGURES = ("force_error_mean_N", "overshoot_pct", "t95_ms", "v_dev_peak_V")
+FIGURES = ("force_error_mean_N", "overshoot_pct", "overshoot_lowpass_pct", "t95_ms",
+           "v_dev_peak_V")
 
 
 def offset_free(cfg: Config) -> Config:
@@ -80,18 +81,19 @@ def study_robustness(cfg: Config, seed: int | None, plot: Path | None) -> Scenar
                "all_offset_free_met": all(r["offset_free_meets"] for r in rows)}
 
     def cell(f: dict[str, float]) -> str:
-        return (f"{f['force_error_mean_N'] * 1e6:+7.3f} uN {f['overshoot_pct']:5.1f} % "
-                f"{f['t95_ms']:7.2f} ms {f['v_dev_peak_V']:5.2f} V")
+        return (f"{f['force_error_mean_N'] * 1e6:+7.3f} uN {f['overshoot_pct']:4.1f} % "
+                f"({f['overshoot_lowpass_pct']:4.1f}) {f['t95_ms']:6.2f} ms "
+                f"{f['v_dev_peak_V']:5.2f} V")
 
-    lines = ["gripperd simulate robustness: 10 uN step, steady-state error / overshoot / t95 /"
-             " |dV| peak",
-             f"  {'case':<28} {'paper design':<38} {'offset-free design':<38} bounds met",
-             "  " + "-" * 118]
+    lines = ["gripperd simulate robustness: 10 uN step, steady-state error / overshoot (below"
+             " 1 kHz) / t95 / |dV| peak",
+             f"  {'case':<27} {'paper design':<42} {'offset-free design':<42} bounds met",
+             "  " + "-" * 125]
     for r in rows:
-        lines.append(f"  {r['case']:<28} {cell(r['paper']):<38} {cell(r['offset_free']):<38} "
+        lines.append(f"  {r['case']:<27} {cell(r['paper']):<42} {cell(r['offset_free']):<42} "
                      f"{'yes' if r['offset_free_meets'] else 'NO'}")
     lines.append("  bounds for the offset-free design: |error| <= 0.1 uN, overshoot <= 2 %, "
-                 "t95 <= 8 ms, voltage within limits")
+                 "t95 <= 8 ms, voltage within limits (overshoot judged on the raw force)")
     text = "\n".join(lines)
     if plot is not None:
         _plot(rows, plot)
@@ -142,33 +144,50 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
         for label, c in (("fixed", ball), ("scheduled", scheduled(ball))):
             try:
                 s = run_scenario("step", c, seed=seed).summary
-                row[label] = {k: s[k] for k in (*FIGURES, "operating_voltage_V",
+                row[label] = {k: s[k] for k in (*FIGURES, "operating_voltage_V", "grip_voltage_V",
                                                 "estimate_error_max_N", "noise_reduction_pct")}
             except RuntimeError as exc:  # e.g. the ball squeezed beyond F_max at 60 V
                 row[label] = {"failed": str(exc)}
-        s = row["scheduled"]
-        row["scheduled_meets"] = "failed" not in s and bool(
-            s["t95_ms"] <= 6.0 and s["overshoot_pct"] <= 2.0 and s["v_dev_peak_V"] <= 10.0
-            and abs(s["force_error_mean_N"]) <= 0.1e-6 and s["estimate_error_max_N"] <= 0.15e-6
-            and s["noise_reduction_pct"] >= 90.0)
+        row["scheduled_misses"] = _spec_misses(row["scheduled"])
+        row["scheduled_meets"] = not row["scheduled_misses"]
         rows.append(row)
     summary = {"rows": rows, "seed": seed,
                "all_scheduled_met": all(r["scheduled_meets"] for r in rows)}
 
     def cell(f: dict[str, Any]) -> str:
         if "failed" in f:
-            return f"failed: {f['failed'][:40]}"
-        return (f"{f['operating_voltage_V']:5.1f} V {f['force_error_mean_N'] * 1e6:+7.3f} uN "
-                f"{f['overshoot_pct']:4.1f} % {f['t95_ms']:6.2f} ms")
+            return f"failed: {f['failed'][:44]}"
+        return (f"{f['operating_voltage_V']:5.1f} V {f['force_error_mean_N'] * 1e6:+6.3f} uN "
+                f"{f['overshoot_pct']:4.1f} % {f['t95_ms']:6.2f} ms {f['v_dev_peak_V']:5.2f} V")
 
     lines = ["gripperd simulate sweep: 10 uN on balls of 60-95 um (operating V, mean error,"
-             " overshoot, t95)",
-             f"  {'ball':>6} {'touch':>7}   {'fixed V_in0 = 60 V':<40} {'scheduled':<40} SPEC"]
+             " overshoot, t95, |dV| peak; static dV: the voltage 10 uN needs at rest)",
+             f"  {'ball':>6} {'touch':>7}   {'fixed V_in0 = 60 V':<46} {'scheduled':<46}"
+             f" {'static dV':>9}  SPEC"]
     for r in rows:
+        s = r["scheduled"]
+        static = (f"{s['grip_voltage_V'] - s['operating_voltage_V']:7.2f} V"
+                  if "failed" not in s else f"{'-':>9}")
+        verdict = "yes" if r["scheduled_meets"] else "NO: " + ", ".join(r["scheduled_misses"])
         lines.append(f"  {r['ball_diameter_m'] * 1e6:4.0f}um {r['contact_voltage_V']:6.1f}V   "
-                     f"{cell(r['fixed']):<40} {cell(r['scheduled']):<40} "
-                     f"{'yes' if r['scheduled_meets'] else 'NO'}")
+                     f"{cell(r['fixed']):<46} {cell(s):<46} {static}  {verdict}")
+    if any("|dV|" in m for r in rows for m in r["scheduled_misses"]):
+        lines.append("  |dV| <= 10 V is the paper's figure at 60 V: a ball touched at a lower"
+                     " voltage needs more volts for the same force (F ~ V^2), at rest as well as"
+                     " at the peak")
     return ScenarioResult(summary, "\n".join(lines), samples=np.zeros(0))
+
+
+def _spec_misses(s: dict[str, Any]) -> list[str]:
+    """The SPEC closed-loop bounds a step's figures miss (empty: all met)."""
+    if "failed" in s:
+        return ["failed"]
+    checks = (("t95", s["t95_ms"] <= 6.0), ("overshoot", s["overshoot_pct"] <= 2.0),
+              ("|dV|", s["v_dev_peak_V"] <= 10.0),
+              ("mean error", abs(s["force_error_mean_N"]) <= 0.1e-6),
+              ("estimate error", s["estimate_error_max_N"] <= 0.15e-6),
+              ("noise reduction", s["noise_reduction_pct"] >= 90.0))
+    return [name for name, ok in checks if not ok]
 
 
 STUDIES = {"robustness": study_robustness, "sweep": study_sweep}

@@ -264,7 +264,7 @@ class Supervisor:
         worth of voltage plus the filter's lag (~20 samples of creeping)."""
         self._detect = False
         near = self.schedule[max(min(self.schedule), min(round(v), max(self.schedule)))][0]
-        gain = self.comp.design.model.dc_gain() * near.slope0  # N per V near the touch
+        gain = self.comp.design.plant_model.dc_gain() * near.slope0  # N per V near the touch
         touch = v - self.contact_threshold / gain - 20 * self.detect_step
         self.contact_voltage = touch
         # the first grid volt at or above the touch: a map whose touch lies below the real one
@@ -416,6 +416,14 @@ class Supervisor:
         if v == v:
             self.comp.predict(self.input_map.equivalent(v))
         return v
+
+    @property
+    def noise_factor(self) -> float:
+        """The measurement variance the estimator's gains are for, over the configured one."""
+        if not self._schedules:
+            return 1.0
+        d = self.comp.design
+        return self._schedules[self.gain_level].measurement_variance_V2 / d.Rv
 
     @property
     def clamped(self) -> int:

@@ -35,7 +35,8 @@ from gripperd.messages import (
 from tests.zmq_fakes import ServedSocket
 
 STATUS: dict[str, Any] = {
-    "state": "GRIP", "fault": "NONE", "tared": True, "tick": 123456, "t_s": 6.1728,
+    "state": "GRIP", "fault": "NONE", "tared": True, "tare_noise_N": 3.98e-7,
+    "estimator_noise_factor": 1.0, "tick": 123456, "t_s": 6.1728,
     "reference_N": 1e-5, "target_N": 1e-5, "force_meas_N": 1.002e-5, "force_est_N": 1e-5,
     "voltage_V": 45.123, "amplifier_enabled": True,
     "loop": {"rate_Hz": 20000.0, "clock": "host", "ticks": 123456, "late_ticks": 3,
@@ -221,6 +222,7 @@ def test_status_endpoint_from_environment(daemon: FakeDaemon, monkeypatch: pytes
     assert "GRIP" in lines[1] and "fault NONE" in lines[1] and "amplifier on" in lines[1]
     assert "measured 10.02 \u00b5N" in out and "reference 10.00 \u00b5N" in out
     assert "45.123 V" in out
+    assert "at tare 0.40 \u00b5N rms" in out and "for 1x the configured" in out
     assert "lateness p99 12.3 \u00b5s" in out and "p99 15.2 \u00b5s" in out
     assert "sched_fifo: failed: EPERM" in out
 

@@ -70,6 +70,9 @@ def test_grip_through_the_socket(daemon):
     s = client.request("status")
     assert s["force_est_N"] == pytest.approx(10e-6, abs=0.3e-6)
     assert 60.0 < s["voltage_V"] < 70.0 and s["amplifier_enabled"]
+    # the grip tared first: the readout noise it measured is the simulated rig's 0.398 uN rms
+    assert s["tare_noise_N"] == pytest.approx(0.398e-6, rel=0.08)
+    assert s["estimator_noise_factor"] == 1.0
     client.request("setpoint", force_N=5e-6)
     time.sleep(0.3)
     assert client.request("status")["force_est_N"] == pytest.approx(5e-6, abs=0.3e-6)

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from gripperd.design import design
+from gripperd.report import design_report, format_design
 from gripperd.scenarios import Bench, run_scenario
-from gripperd.studies import offset_free
+from gripperd.studies import MISMATCHES, offset_free, scheduled, study_robustness
 from gripperd.supervisor import State
 
 
@@ -29,6 +30,46 @@ def test_offset_free_removes_the_static_error_of_a_gain_mismatch(sim_cfg, gain):
     of = run_scenario("step", offset_free(cfg), seed=0).summary
     assert abs(paper["force_error_mean_N"]) > 2e-6  # the paper's design: ~30 % of 10 uN
     assert abs(of["force_error_mean_N"]) <= 0.01 * 10e-6
+
+
+@pytest.mark.parametrize("case", [c for c in MISMATCHES if "noise" not in c[0]],
+                         ids=lambda c: c[0])
+def test_every_mismatch_meets_the_bounds_without_noise(sim_cfg, case):
+    """The design itself, without the noise (measured with noise: the robustness study)."""
+    _, sim = case
+    s = run_scenario("step", offset_free(_sim(sim_cfg, noise_profile="none", **sim))).summary
+    assert abs(s["force_error_mean_N"]) <= 0.1e-6
+    assert s["overshoot_pct"] <= 1.0 and s["t95_ms"] <= 8.0
+
+
+def test_with_noise_the_model_errors_leave_no_static_error(sim_cfg):
+    """Seed 3, the paper's noise: mismatches the paper's design leaves 1-34 % of the step."""
+    rows = {r["case"]: r for r in study_robustness(sim_cfg, 3, None).summary["rows"]}
+    for case in ("plant gain x0.7", "plant gain x1.3", "ball stiffness x0.5", "ball stiffness x2"):
+        assert abs(rows[case]["offset_free"]["force_error_mean_N"]) <= 0.05e-6, case
+        assert rows[case]["offset_free"]["t95_ms"] <= 9.0, case
+    assert abs(rows["plant gain x0.7"]["paper"]["force_error_mean_N"]) > 3e-6
+    # the sensor drift: the offset since the tare is seen as force (about 0.1 uN here)
+    assert abs(rows["sensor offset drift 1 uN/s"]["offset_free"]["force_error_mean_N"]) < 0.15e-6
+    assert abs(rows["worst-case noise"]["offset_free"]["force_error_mean_N"]) <= 0.1e-6
+
+
+def test_scheduled_and_offset_free_together(sim_cfg):
+    cfg = scheduled(offset_free(sim_cfg.model_copy(update={
+        "sim": sim_cfg.sim.model_copy(update={"ball_diameter_m": 90e-6, "gain_factor": 1.2})})))
+    s = run_scenario("step", cfg, seed=1).summary
+    assert 42.0 <= s["operating_voltage_V"] <= 44.0  # gripped where the 90 um ball is
+    assert abs(s["force_error_mean_N"]) <= 0.1e-6
+
+
+def test_design_report_of_the_offset_free_design(sim_cfg):
+    cfg = offset_free(sim_cfg)
+    r = design_report(cfg, design(cfg))
+    assert r["dc_gain_N_per_V"] == pytest.approx(1.1084e-6, rel=1e-3)  # the plant's, not d's
+    assert len(r["gain_stages"]) > 3 and r["gain_stages"][-1]["duration_s"] == 0.0
+    assert len(r["noise_levels"]) == 15
+    text = format_design(r)
+    assert "d gain stages" in text and "noise-adaptive" in text
 
 
 def test_no_windup_against_the_voltage_limit(sim_cfg):

@@ -29,9 +29,24 @@ def test_scheduled_grip_meets_spec_where_the_fixed_one_cannot(sim_cfg, d):
 
 
 def test_low_voltage_balls_need_more_than_10V(sim_cfg):
-    """Measured, not a bound met: at 34 V the comb drive gives ~half the force per volt."""
+    """Measured, not a bound met: at 34 V the comb drive gives less force per volt, so 10 uN
+    needs more than 10 V at rest; the transient's peak adds almost nothing to that."""
     s = run_scenario("step", scheduled(_ball(sim_cfg, 95e-6)), seed=0).summary
-    assert 10.0 < s["v_dev_peak_V"] < 13.0
+    static = s["grip_voltage_V"] - s["operating_voltage_V"]
+    assert 10.5 < static < 13.0
+    assert static <= s["v_dev_peak_V"] <= static + 0.1
+
+
+def test_sweep_names_what_each_ball_misses():
+    from gripperd.studies import _spec_misses
+
+    ok = {"t95_ms": 3.4, "overshoot_pct": 1.0, "v_dev_peak_V": 8.5, "force_error_mean_N": 1e-8,
+          "estimate_error_max_N": 1e-7, "noise_reduction_pct": 93.0}
+    assert _spec_misses(ok) == []
+    assert _spec_misses(ok | {"v_dev_peak_V": 11.7}) == ["|dV|"]
+    assert _spec_misses(ok | {"t95_ms": float("nan"), "noise_reduction_pct": 80.0}) == [
+        "t95", "noise reduction"]
+    assert _spec_misses({"failed": "F_max"}) == ["failed"]
 
 
 def test_no_ball_no_contact_fault(sim_cfg):
