@@ -18,16 +18,47 @@ with the voltage actually applied, so the estimator never winds up against a cla
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 
-from gripperd.design import Design
+from gripperd.design import GAIN_ERROR_BOUNDS, Design
 
 
 def _dot(coeffs: np.ndarray, names: list[str]) -> str:
     terms = [f"{float(c)!r}*{n}" for c, n in zip(coeffs, names, strict=True) if c != 0.0]
     return " + ".join(terms) if terms else "0.0"
+
+
+def gain_error_lines(d: Design, n: int, applied: str, fused: bool) -> tuple[list[str], list[str]]:
+    """Code for a disturbance read as a gain error (``Design.gain_error``): d = theta u_last.
+
+    (control, predict): ``control`` follows ``u = -Kc x + Lc r`` (which subtracts d) and, when
+    |u_last| >= the stage's ``theta_min_input_V``, divides the nominal input by 1 + theta
+    instead, so the plant sees it; ``predict`` precedes the time update and moves d to theta
+    times the input ``applied``.  ``g = [u_last, theta, scaled, theta_min_input_V]``; the fused
+    step keeps theta in locals.
+    """
+    if not d.gain_error:
+        return [], []
+    xd, lo, hi = f"x{n - 1}", *GAIN_ERROR_BOUNDS
+    control = [
+        "    up = g[0]",
+        "    sc = up >= g[3] or up <= -g[3]",
+        "    if sc:",
+        f"        th = {xd}/up",
+        f"        if th > {hi!r}:",
+        f"            th = {hi!r}",
+        f"        elif th < {lo!r}:",
+        f"            th = {lo!r}",
+        f"        u = (u + {xd})/(1.0 + th)",
+    ]
+    if not fused:
+        control += ["        g[1] = th", "    g[2] = sc"]
+    flag, theta = ("sc", "th") if fused else ("g[2]", "g[1]")
+    predict = [f"    if {flag}:", f"        {xd} = {theta}*{applied}", f"    g[0] = {applied}"]
+    return control, predict
 
 
 class LqgCompensator:
@@ -48,25 +79,32 @@ class LqgCompensator:
         self.s: list[float] = [0.0] * (n + 1)
         # the measurement-update gain, switched in place between the design's gain stages
         self.m: list[float] = [float(v) for v in d.M.ravel()]
+        # gain-error disturbance: [input applied last (model coordinate), theta, scaled, the
+        # input above which theta is trusted]
+        self.g: list[float] = [0.0, 0.0, False, math.inf]
         x = [f"x{i}" for i in range(n)]
         load = "; ".join(f"x{i} = s[{i}]" for i in range(n))
         store = "; ".join(f"s[{i}] = x{i}" for i in range(n))
+        control, advance = gain_error_lines(d, n, "u", fused=False)
         lines = [
-            "def update(y, r, s=s, m=m):",
+            "def update(y, r, s=s, m=m, g=g):",
             f"    {load}",
             f"    e = y - ({_dot(Cy, x)})",
             f"    {', '.join(f'm{i}' for i in range(n))}, = m",
             *(f"    x{i} += m{i}*e" for i in range(n)),
             f"    {store}",
             f"    s[{n}] = {_dot(C, x)}",
-            f"    return -({_dot(Kc, x)}) + {float(d.Lc)!r}*r",
+            f"    u = -({_dot(Kc, x)}) + {float(d.Lc)!r}*r",
+            *control,
+            "    return u",
             "",
-            "def predict(u, s=s):",
+            "def predict(u, s=s, g=g):",
             f"    {load}",
+            *advance,
             *(f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'u'])}" for i in range(n)),
         ]
         self.source = "\n".join(lines) + "\n"
-        namespace: dict[str, object] = {"s": self.s, "m": self.m}
+        namespace: dict[str, object] = {"s": self.s, "m": self.m, "g": self.g}
         exec(compile(self.source, "<lqg-tick>", "exec"), namespace)  # noqa: S102 - generated here
         self.update: Callable[[float, float], float] = namespace["update"]  # type: ignore[assignment]
         self.predict: Callable[[float], None] = namespace["predict"]  # type: ignore[assignment]
@@ -76,11 +114,14 @@ class LqgCompensator:
     def force_estimate(self) -> float:
         return self.s[self.n]
 
-    def set_gain(self, M: tuple[float, ...] | list[float]) -> None:
-        """Use measurement-update gain ``M`` from the next update on (in place, no allocation)."""
+    def set_gain(self, M: tuple[float, ...] | list[float],
+                 theta_min_input_V: float = math.inf) -> None:
+        """Use measurement-update gain ``M`` from the next update on (in place, no allocation),
+        and read d as a gain error above ``theta_min_input_V`` (``Design.gain_error``)."""
         if len(M) != self.n:
             raise ValueError(f"gain has {len(M)} entries, the state {self.n}")
         self.m[:] = M
+        self.g[3] = theta_min_input_V
 
     def state(self) -> list[float]:
         return self.s[: self.n]
@@ -90,6 +131,7 @@ class LqgCompensator:
         for i, g in enumerate(self._steady_per_volt):
             self.s[i] = g * du_V
         self.s[self.n] = 0.0
+        self.g[:3] = (du_V, 0.0, False)
 
 
 class MatrixCompensator:
@@ -100,15 +142,28 @@ class MatrixCompensator:
         self.x = np.zeros((d.model.A.shape[0], 1))
         self.M = d.M.copy()
         self.force_estimate = 0.0
+        self.u_last, self.theta = 0.0, None  # gain-error disturbance (theta None: not scaled)
+        self.theta_min_input_V = math.inf
 
-    def set_gain(self, M: tuple[float, ...] | list[float]) -> None:
+    def set_gain(self, M: tuple[float, ...] | list[float],
+                 theta_min_input_V: float = math.inf) -> None:
         self.M = np.asarray(M, dtype=float).reshape(-1, 1)
+        self.theta_min_input_V = theta_min_input_V
 
     def update(self, y: float, r: float) -> float:
         d = self.d
         self.x = self.x + self.M * (y - (d.Cy @ self.x)[0, 0])
         self.force_estimate = (d.model.C @ self.x)[0, 0]
-        return float((-d.Kc @ self.x)[0, 0] + d.Lc * r)
+        u = float((-d.Kc @ self.x)[0, 0] + d.Lc * r)
+        self.theta = None
+        if d.gain_error and abs(self.u_last) >= self.theta_min_input_V:
+            dist = float(self.x[-1, 0])
+            self.theta = float(np.clip(dist / self.u_last, *GAIN_ERROR_BOUNDS))
+            u = (u + dist) / (1.0 + self.theta)
+        return u
 
     def predict(self, u: float) -> None:
+        if self.theta is not None:
+            self.x[-1, 0] = self.theta * u
+        self.u_last = u
         self.x = self.d.model.A @ self.x + self.d.model.B * u

@@ -135,10 +135,14 @@ class DesignParams(_Frozen):
     # variance divided by disturbance_stage_ratio; disturbance_learn_s after the move it keeps
     # disturbance_variance_V2 for good (the long memory of the hold)
     disturbance_variance_V2: Positive = 1e-10
-    disturbance_acquire_variance_V2: Positive = 0.02
+    disturbance_acquire_variance_V2: Positive = 0.01
     disturbance_acquire_s: Positive = 1e-3
     disturbance_stage_ratio: Annotated[float, Field(gt=1.0, le=1e3)] = 8.0
-    disturbance_learn_s: Positive = 0.04
+    disturbance_learn_s: Positive = 0.06
+    # "gain": d is read as an error of the plant's gain, d = theta u, so when the input moves d
+    # moves with it (the plant sees u (1 + theta); see docs/model.md); "additive": d is a
+    # constant input offset, changed only by the filter
+    disturbance_model: Literal["gain", "additive"] = "gain"
     # true: TARE measures the readout noise and the Kalman gain of the nearest precomputed
     # measurement variance (0.25x to 32x the configured one) is used; false: the configured one
     noise_adaptive: bool = False

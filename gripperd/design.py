@@ -7,6 +7,7 @@ Vout in volts, ``y = C x / S_n + v`` (eq 18).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import control
@@ -72,6 +73,14 @@ def estimator_covariances(A: np.ndarray, Cy: np.ndarray, M: np.ndarray, Qw: np.n
     return prior, post
 
 
+GAIN_ERROR_BOUNDS = (-0.5, 1.0)
+"""theta, the plant's gain over the model's minus one, is believed between 0.5x and 2x."""
+GAIN_ERROR_THETA_STD = 0.1
+GAIN_ERROR_MIN_INPUT_V = 1.0
+"""d = theta u is read as a gain error only where the input is large enough for theta = d/u to
+be known to GAIN_ERROR_THETA_STD (|u| >= std(d)/0.1, std(d) the stage's own) and at least
+GAIN_ERROR_MIN_INPUT_V (model coordinate); below, d is kept as is (an input offset)."""
+
 NOISE_LEVELS = tuple(2.0 ** (k / 2) for k in range(-4, 11))
 """Measurement variances (times the configured one, 0.25 to 32 in steps of sqrt 2) a
 noise-adaptive design has gains for: the one used is within 19 % of the variance measured."""
@@ -79,10 +88,12 @@ noise-adaptive design has gains for: the one used is within 19 % of the variance
 
 @dataclass(frozen=True)
 class GainStage:
-    """One stage of the estimator's gain schedule: ``M`` for ``ticks`` ticks (0: for good)."""
+    """One stage of the estimator's gain schedule: ``M`` for ``ticks`` ticks (0: for good);
+    ``theta_min_input_V``: where d may be read as a gain error in this stage."""
 
     ticks: int
     M: tuple[float, ...]
+    theta_min_input_V: float = math.inf
 
 
 @dataclass(frozen=True)
@@ -121,6 +132,8 @@ class Design:
     gain_schedules: tuple[GainSchedule, ...] = field(default=(), compare=False)
     nominal_schedule: int = 0
     plant: StateSpace | None = field(default=None, compare=False)  # model without d
+    # offset-free with disturbance_model = "gain": the last state d scales with the input
+    gain_error: bool = False
 
     @property
     def plant_model(self) -> StateSpace:
@@ -251,7 +264,8 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
                   Q=Q, R=R, Kc=Kc, Lc=Lc, Cy=Cy, M=M,
                   kalman_source=source_k, P_prior=P_prior, P_post=P_post, optimal_M=M_opt,
                   closed_loop=figures, Rv=Rv, Qw=Qw, steady_state_per_volt=steady,
-                  gain_schedules=schedules, nominal_schedule=nominal, plant=plant)
+                  gain_schedules=schedules, nominal_schedule=nominal, plant=plant,
+                  gain_error=offset_free and cfg.design.disturbance_model == "gain")
 
 
 def measurement_update_gain(model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN: np.ndarray,
@@ -271,22 +285,27 @@ def _stages(cfg: Config, model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN: n
     ever longer memory, a stepwise approximation of the time-varying filter of a constant d
     (each stage a steady-state gain; the state carries over, so a switch is bumpless).
     """
-    def gain(q_d: float | None) -> tuple[float, ...]:
-        qn = QN.copy()
-        if q_d is not None:
-            qn[-1, -1] = q_d
-        return tuple(measurement_update_gain(model, G, Cy, qn, Rv).ravel().tolist())
-
     if not offset_free:
-        return (GainStage(0, gain(None)),)
+        M = measurement_update_gain(model, G, Cy, QN, Rv)
+        return (GainStage(0, tuple(M.ravel().tolist())),)
+
+    def stage(ticks: int, q_d: float) -> GainStage:
+        qn = QN.copy()
+        qn[-1, -1] = q_d
+        M = measurement_update_gain(model, G, Cy, qn, Rv)
+        _, post = estimator_covariances(model.A, Cy, M, G @ qn @ G.T, Rv)
+        d_std = math.sqrt(post[-1, -1])
+        return GainStage(ticks, tuple(M.ravel().tolist()),
+                         max(GAIN_ERROR_MIN_INPUT_V, d_std / GAIN_ERROR_THETA_STD))
+
     p = cfg.design
     stages = []
     q, ticks = p.disturbance_acquire_variance_V2, max(1, round(p.disturbance_acquire_s / model.dt))
     left = max(1, round(p.disturbance_learn_s / model.dt))
     while q > p.disturbance_variance_V2 and left > 0:
         ticks = min(ticks, left)
-        stages.append(GainStage(ticks, gain(q)))
+        stages.append(stage(ticks, q))
         left -= ticks
         q, ticks = q / p.disturbance_stage_ratio, 2 * ticks
-    stages.append(GainStage(0, gain(p.disturbance_variance_V2)))
+    stages.append(stage(0, p.disturbance_variance_V2))
     return tuple(stages)

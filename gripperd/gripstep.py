@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from gripperd.actuation import InputMap
-from gripperd.compensator import LqgCompensator, _dot
+from gripperd.compensator import LqgCompensator, _dot, gain_error_lines
 from gripperd.safety import SafetyChain
 
 
@@ -41,8 +41,9 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
     n = comp.n
     x = [f"x{i}" for i in range(n)]
     v0 = imap.v0
+    control, advance = gain_error_lines(d, n, "ue", fused=True)
     lines = [
-        "def step(y, r, v_prev, s=s, m=m, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
+        "def step(y, r, v_prev, s=s, m=m, g=g, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
         "    " + "; ".join(f"x{i} = s[{i}]" for i in range(n)),
         f"    e = y - ({_dot(Cy, x)})",
         f"    {', '.join(f'm{i}' for i in range(n))}, = m",
@@ -50,6 +51,7 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
         "    " + "; ".join(f"s[{i}] = x{i}" for i in range(n)),
         f"    s[{n}] = {_dot(C, x)}",
         f"    u = -({_dot(Kc, x)}) + {_lit(d.Lc)}*r",
+        *control,
         "    if u != u:",
         "        return u",
     ]
@@ -111,11 +113,12 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
             ]
         else:
             lines.append(f"    {quad_eq}")
+    lines += advance
     lines += [f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'ue'])}" for i in range(n)]
     lines.append("    return v")
     source = "\n".join(lines) + "\n"
     counts = counts if counts is not None else [0, 0]
-    ns: dict[str, object] = {"s": comp.s, "m": comp.m, "counts": counts, "vt": imap._v_tab,
-                             "ut": imap._u_tab, "sqrt": math.sqrt}
+    ns: dict[str, object] = {"s": comp.s, "m": comp.m, "g": comp.g, "counts": counts,
+                             "vt": imap._v_tab, "ut": imap._u_tab, "sqrt": math.sqrt}
     exec(compile(source, "<grip-step>", "exec"), ns)  # noqa: S102 - generated here
     return ns["step"], counts, source  # type: ignore[return-value]

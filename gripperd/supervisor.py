@@ -397,7 +397,7 @@ class Supervisor:
             return
         i = min(self._stage + 1, len(stages) - 1)
         self._stage = i
-        self.comp.set_gain(stages[i].M)
+        self.comp.set_gain(stages[i].M, stages[i].theta_min_input_V)
         self._stage_left = stages[i].ticks
 
     def _select_noise_level(self, variance_V2: float) -> None:
@@ -407,7 +407,7 @@ class Supervisor:
         self._stages = self._schedules[level].stages
         self._stage = len(self._stages) - 1
         self._stage_left = 0
-        self.comp.set_gain(self._stages[-1].M)
+        self.comp.set_gain(self._stages[-1].M, self._stages[-1].theta_min_input_V)
 
     def _open_loop_step(self, y: float, r: float) -> float:
         """GRIP with the voltage held at V_in0 + dV: estimate, safety, predict (rare path)."""

@@ -11,9 +11,12 @@ def _with(cfg, **fields):
     return cfg.model_copy(update={"design": cfg.design.model_copy(update=fields)})
 
 
-@pytest.mark.parametrize(("kalman", "delay"), [("dare", 0), ("paper", 0), ("dare", 2)])
-def test_scalar_tick_equals_matrix_form(paper_cfg, kalman, delay):
-    d = design(_with(paper_cfg, kalman=kalman, transport_delay_samples=delay))
+@pytest.mark.parametrize(("kalman", "delay", "offset_free"),
+                         [("dare", 0, "none"), ("paper", 0, "none"), ("dare", 2, "none"),
+                          ("dare", 0, "disturbance_observer")])
+def test_scalar_tick_equals_matrix_form(paper_cfg, kalman, delay, offset_free):
+    d = design(_with(paper_cfg, kalman=kalman, transport_delay_samples=delay,
+                     offset_free=offset_free))
     fast, ref = LqgCompensator(d), MatrixCompensator(d)
     rng = np.random.default_rng(1234)
     y = rng.normal(0.0, 0.05, 10_000)          # Vout deviations, volts

@@ -135,3 +135,26 @@ def test_tare_measures_the_readout_noise_and_picks_its_gains(sim_cfg):
             assert sup.tare_noise_V == pytest.approx(true, rel=0.06)
         assert NOISE_LEVELS[sup.gain_level] == pytest.approx(level)
         assert sup.comp.m == list(sup._schedules[sup.gain_level].stages[-1].M)
+
+
+def test_theta_is_trusted_only_where_the_input_makes_it_known(paper_cfg):
+    d = design(offset_free(paper_cfg))
+    stages = d.gain_schedules[d.nominal_schedule].stages
+    limits = [s.theta_min_input_V for s in stages]
+    assert limits[0] > 2.0 and limits[-1] == 1.0  # a noisy first stage needs a large input
+    assert all(b <= a for a, b in zip(limits, limits[1:], strict=False))
+    assert not design(paper_cfg).gain_error and d.gain_error
+    additive = design(_with(offset_free(paper_cfg), "design", disturbance_model="additive"))
+    assert not additive.gain_error
+
+
+def test_a_gain_error_is_followed_through_the_move(sim_cfg):
+    """Noise-free plant 30 % weak: d read as a gain error moves with the input, so the grip
+    settles with the move; a constant d has to be learnt after it."""
+    cfg = _with(offset_free(sim_cfg), "sim", gain_factor=0.7, noise_profile="none")
+    from gripperd.scenarios import run_scenario
+
+    gain = run_scenario("step", cfg).summary
+    additive = run_scenario("step", _with(cfg, "design", disturbance_model="additive")).summary
+    assert gain["t95_ms"] < 5.0 < 7.0 < additive["t95_ms"]
+    assert abs(gain["force_error_mean_N"]) < 0.02e-6
