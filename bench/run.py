@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from drivers.hal import InterferometerStatus, Rig  # noqa: E402
+from gripperd import studies  # noqa: E402
 from gripperd.actuation import InputMap  # noqa: E402
 from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa: E402
 from gripperd.clocks import Histogram  # noqa: E402
@@ -96,8 +97,10 @@ class NullIfm:
         return InterferometerStatus.OK
 
 
-def gripping_bench(seed: int = 0) -> Bench:
+def gripping_bench(seed: int = 0, offset_free: bool = False) -> Bench:
     cfg = load_config(SIM)
+    if offset_free:
+        cfg = studies.offset_free(cfg)
     b = Bench.build(cfg, seed)
     b.engine.sup.cmd_grip(10e-6)
     b.run_until(lambda: b.engine.sup.state == State.GRIP, 2.0, "GRIP")
@@ -115,8 +118,8 @@ def fmt_us(x: float | None) -> str:
 
 
 # ----------------------------------------------------------------------------- (a)-(c)
-def bench_tick(n: int) -> dict:
-    b = gripping_bench()
+def bench_tick(n: int, offset_free: bool = False) -> dict:
+    b = gripping_bench(offset_free=offset_free)
     vout = b.rig.readout.read_vout()
     eng = b.engine
     eng.rig = Rig(NullClock(), ConstReadout(vout), NullAmp(), NullIfm(), name="null")
@@ -308,7 +311,7 @@ def verdict(ok: bool) -> str:
     return "met" if ok else "**missed**"
 
 
-def report(m: dict, a: dict, b: dict, c: dict, cn: dict, daemon: dict) -> str:
+def report(m: dict, a: dict, af: dict, b: dict, c: dict, cn: dict, daemon: dict) -> str:
     d_lat, d_loop = daemon["d_lateness"], daemon["d_loop"]
     late_rate = d_loop["late_ticks"] / max(1, d_loop["ticks"])
     missed_rate = d_loop["missed_deadlines"] / max(1, d_loop["ticks"] + d_loop["missed_deadlines"])
@@ -317,6 +320,8 @@ def report(m: dict, a: dict, b: dict, c: dict, cn: dict, daemon: dict) -> str:
         ("(a) tick compute p99", fmt_us(a["p99_s"]), "≤ 10 µs", a["p99_s"] <= 10e-6),
         ("(a) tick compute p99.9 / max", f"{fmt_us(a['p999_s'])} / {fmt_us(a['max_s'])}", "—",
          None),
+        ("(a) the same, offset-free design: p50 / p99", f"{fmt_us(af['p50_s'])} / "
+         f"{fmt_us(af['p99_s'])}", "—", None),
         ("(b) lockstep with the simulated rig", f"{b['ticks_per_s']:,.0f} ticks/s "
          f"({b['real_time_factor']:.2f}× real time)", "≥ 100,000 ticks/s (5×)",
          b["ticks_per_s"] >= 100_000),
@@ -385,6 +390,7 @@ def main() -> int:
     m = machine()
     print("(a) tick compute ...", flush=True)
     a = bench_tick(n)
+    af = bench_tick(n, offset_free=True)
     print("(b) lockstep ...", flush=True)
     b = bench_lockstep(n)
     print("(c) numpy baseline ...", flush=True)
@@ -393,12 +399,13 @@ def main() -> int:
     quiet, total = (2.0, 6.0) if args.quick else (10.0, 62.0)
     print(f"(d)-(g) the daemon for {total:.0f} s ...", flush=True)
     daemon = bench_daemon(quiet, total, 200 if args.quick else 2000)
-    text = report(m, a, b, c, cn, daemon)
+    text = report(m, a, af, b, c, cn, daemon)
     print(text)
     if not args.quick:
         args.out.write_text(text)
         (args.out.with_suffix(".json")).write_text(json.dumps(
-            {"machine": m, "a": a, "b": b, "c": c, "c_tick": cn, "daemon": daemon}, indent=1))
+            {"machine": m, "a": a, "a_offset_free": af, "b": b, "c": c, "c_tick": cn,
+             "daemon": daemon}, indent=1))
         print(f"written {args.out}")
     return 0
 
