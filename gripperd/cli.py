@@ -181,6 +181,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gripperd: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `gripperd design | head`: the reader left, nothing to report
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so the interpreter's final flush stays quiet
+        return 141
 
 
 if __name__ == "__main__":

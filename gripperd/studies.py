@@ -116,6 +116,13 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
                 label="offset-free")
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
+    for ax, bounds in zip(axes, ((-0.1, 0.1), (2.0,), (8.0,)), strict=True):
+        for b in bounds:  # the offset-free design's bounds
+            ax.axvline(b, color="k", lw=0.8, ls="--")
+    for i, r in enumerate(rows):  # a step that never settles has no bar: say so
+        for dy, f in ((0.2, r["paper"]), (-0.2, r["offset_free"])):
+            if f["t95_ms"] != f["t95_ms"]:
+                axes[2].text(0.3, i + dy, "never within 5 %", va="center", fontsize=7)
     axes[0].set_yticks(list(y), names)
     axes[2].set_xlim(0, 20)
     axes[0].legend(fontsize=8)

@@ -116,3 +116,13 @@ def test_cli_text_and_errors():
     bad = subprocess.run([sys.executable, "-m", "gripperd.cli", "simulate", "nope"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "unknown scenario" in bad.stderr
+
+
+def test_cli_output_into_a_closed_pipe_is_quiet():
+    """`gripperd design | head -1`: the reader leaves early; no traceback, exit 141."""
+    proc = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "design"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the report is written
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 141
+    assert "Traceback" not in err and err == ""
