@@ -91,3 +91,17 @@ def test_no_windup_against_the_voltage_limit(sim_cfg):
     settled = after[t >= 0.015]
     # within 15 ms at the new setpoint (a wound-up integrator would take far longer)
     assert np.max(np.abs(settled["force_ifm_N"] - 4e-6)) < 0.05 * 4e-6
+
+
+def test_the_readme_config_is_the_study_preset(sim_cfg, tmp_path):
+    """README's "Beyond the paper" TOML gives the daemon the design the robustness table shows."""
+    from gripperd.config import load_config
+    from tests.conftest import ROOT, SIM
+
+    text = (ROOT / "README.md").read_text()
+    block = text[text.index("**Beyond the paper.**"):].split("\n\n")[1]
+    toml = tmp_path / "offset-free.toml"
+    toml.write_text(f'extends = "{SIM}"\n' + "\n".join(line[4:] for line in block.splitlines()))
+    cfg, preset = load_config(toml), offset_free(sim_cfg)
+    assert cfg.design == preset.design and cfg.limits == preset.limits
+    assert cfg.loop == preset.loop
