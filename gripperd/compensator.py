@@ -2,8 +2,9 @@
 
 At 4x4 a numpy matrix product costs ~10x the same arithmetic written out on Python floats, so the
 matrices are unrolled into straight-line code with the gains as literals (``repr`` round-trips
-floats exactly).  The state lives in one preallocated list; nothing is allocated per tick beyond
-the floats themselves.
+floats exactly); only the measurement-update gain M is read from a list, so that the offset-free
+design's gain stages can switch it.  The state lives in one preallocated list; nothing is
+allocated per tick beyond the floats themselves.
 
 Form: the current estimator of the paper (measurement update, then control, then time update
 with the voltage actually applied, so the estimator never winds up against a clamp):
@@ -12,6 +13,9 @@ with the voltage actually applied, so the estimator never winds up against a cla
     F  = C x
     u  = -Kc x + Lc r                 r, F are deviations from the operating-point force
     x- = A x + B u_applied
+
+(Offset-free designs whose d is a gain error divide u by 1 + theta and carry d along with the
+input: ``gain_error_lines``.)
 
 ``MatrixCompensator`` is the same with numpy, the reference the generated code is tested against.
 """
@@ -81,7 +85,7 @@ class LqgCompensator:
         self.m: list[float] = [float(v) for v in d.M.ravel()]
         # gain-error disturbance: [input applied last (model coordinate), theta, scaled, the
         # input above which theta is trusted]
-        self.g: list[float] = [0.0, 0.0, False, math.inf]
+        self.g: list[float | bool] = [0.0, 0.0, False, math.inf]
         x = [f"x{i}" for i in range(n)]
         load = "; ".join(f"x{i} = s[{i}]" for i in range(n))
         store = "; ".join(f"s[{i}] = x{i}" for i in range(n))
