@@ -8,10 +8,12 @@ applied, so d cannot wind up against the voltage limits (the anti-windup is stru
 
 What d is allowed to do is the whole design (docs/model.md, "Offset-free tracking"): a model
 error shows when the force moves, so after each reference change the filter learns d fast and
-then with an ever longer memory (gain stages, each a steady-state DARE gain); 40 ms later d is
-all but frozen, so a slowly drifting sensor offset is not followed.  The filter's measurement
-variance is the one TARE measured (``design.noise_adaptive``), and the reference moves along a
-1 ms minimum-jerk curve (no corner for the learning to overshoot at).
+then with an ever longer memory (gain stages, each a steady-state DARE gain); 60 ms after the
+move (``design.disturbance_learn_s``) d is all but frozen, so a slowly drifting sensor offset is
+not followed.  While the input moves, d is carried along as a plant-gain error
+(``design.disturbance_model = "gain"``).  The filter's measurement variance is the one TARE
+measured (``design.noise_adaptive``), and the reference moves along a 1 ms minimum-jerk curve
+(no corner for the learning to overshoot at).
 
 The table runs the same 10 µN step (the `step` scenario) for both designs under each mismatch.
 """
