@@ -38,8 +38,8 @@ from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa
 from gripperd.clocks import Histogram  # noqa: E402
 from gripperd.compensator import MatrixCompensator  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
+from gripperd.harness import LockstepHarness  # noqa: E402
 from gripperd.safety import SafetyChain  # noqa: E402
-from gripperd.scenarios import Bench  # noqa: E402
 from gripperd.supervisor import State  # noqa: E402
 
 SIM = ROOT / "config" / "sim.toml"
@@ -97,11 +97,11 @@ class NullIfm:
         return InterferometerStatus.OK
 
 
-def gripping_bench(seed: int = 0, offset_free: bool = False) -> Bench:
+def gripping_bench(seed: int = 0, offset_free: bool = False) -> LockstepHarness:
     cfg = load_config(SIM)
     if offset_free:
         cfg = studies.offset_free(cfg)
-    b = Bench.build(cfg, seed)
+    b = LockstepHarness.build(cfg, seed)
     b.engine.sup.cmd_grip(10e-6)
     b.run_until(lambda: b.engine.sup.state == State.GRIP, 2.0, "GRIP")
     b.run(2000)

@@ -53,14 +53,18 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from gripperd.scenarios import SCENARIOS
-    from gripperd.studies import STUDIES
+    from gripperd.experiments import BY_NAME
 
-    every = {**SCENARIOS, **STUDIES}
-    if args.scenario not in every:
-        raise UsageError(f"unknown scenario {args.scenario!r}; choose from {', '.join(every)}")
+    exp = BY_NAME[args.scenario]
+    if args.plot is not None and not exp.plot:
+        raise UsageError(f"simulate {exp.name} draws no figure: --plot is not available")
+    options = {}
+    if args.n is not None:
+        if "n" not in exp.options:
+            raise UsageError(f"simulate {exp.name} takes no --n")
+        options["n"] = args.n
     cfg = load_config(args.config)
-    result = every[args.scenario](cfg, args.seed, args.plot)
+    result = exp.load()(cfg, args.seed, args.plot, **options)
     _emit(result.summary, args.json, result.text)
     return 0
 
@@ -156,10 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("emulate", help="the DAQ emulator on a pty, backed by the simulated rig "
                                    "(`gripperd emulate --help`)")
 
+    from gripperd.experiments import EXPERIMENTS, help_text
+
     p = add("simulate", cmd_simulate,
-            "run a scenario through the loop engine, lockstep with the simulated rig")
-    p.add_argument("scenario", help="step | noise | static | robustness (and identify)")
+            "run an experiment through the loop engine, lockstep with the simulated rig")
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = "experiments:\n" + help_text()
+    p.add_argument("scenario", choices=[e.name for e in EXPERIMENTS], metavar="EXPERIMENT",
+                   help="one of: " + ", ".join(e.name for e in EXPERIMENTS) + " (see below)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: config sim.seed)")
+    p.add_argument("--n", type=int, default=None, metavar="N",
+                   help="number of draws, for the experiments that take it")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
                    help="write the figure to this PNG file")

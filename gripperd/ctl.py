@@ -592,7 +592,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any] | None, str]:
-    """scenarios.step_summary of the GRIP phase, or None and the reason there is none."""
+    """metrics.step_summary of the GRIP phase, or None and the reason there is none."""
     from gripperd import recording
     from gripperd.supervisor import State
 
@@ -608,7 +608,7 @@ def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any
         return None, f"no closed-loop figures: {exc}"
     from gripperd.actuation import InputMap
     from gripperd.design import design
-    from gripperd.scenarios import step_summary
+    from gripperd.metrics import step_summary
 
     d = design(cfg)
     notes = []
@@ -631,8 +631,8 @@ def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from gripperd import recording
+    from gripperd.metrics import format_step
     from gripperd.plots import plot_grip
-    from gripperd.scenarios import format_step
 
     src, out = Path(args.file), _writable(Path(args.out))
     try:

@@ -131,7 +131,7 @@ class IdentificationRun:
     """``simulation (seed N)`` or the daemon's endpoint."""
     truth: dict[str, Any] | None = None
     bench: Any = field(default=None, repr=False)
-    """The simulation's Bench (None against a daemon)."""
+    """The simulation's LockstepHarness (None against a daemon)."""
 
     @property
     def min_force_N(self) -> float:
@@ -326,8 +326,8 @@ def _noise(cfg: Config) -> tuple[float, float]:
 
 
 class SimDriver:
-    """The procedure's driver on a Bench: commands to the supervisor, the engine run in chunks
-    of ``CHUNK`` ticks (the daemon polls commands every 20)."""
+    """The procedure's driver on a LockstepHarness: commands to the supervisor, the engine run
+    in chunks of ``CHUNK`` ticks (the daemon polls commands every 20)."""
 
     CHUNK = 20
 
@@ -388,9 +388,9 @@ def identify_in_simulation(cfg: Config, seed: int | None = None, step_V: float =
                            grip_N: float = DEFAULT_GRIP_N, **rig_kw: Any) -> IdentificationRun:
     """The experiment on the simulated rig through the loop engine, and the fit; ``truth``
     holds the rig's own small-signal figures over the step applied."""
-    from gripperd.scenarios import Bench
+    from gripperd.harness import LockstepHarness
 
-    b = Bench.build(cfg, seed, **rig_kw)
+    b = LockstepHarness.build(cfg, seed, **rig_kw)
     plan = Plan(step_V=step_V, repeats=repeats, hold_s=hold_s, grip_N=grip_N)
     e = run_experiment(SimDriver(b), plan, cfg.design.operating_voltage_V,
                        2.0 * cfg.design.voltage_bound_V)

@@ -14,20 +14,14 @@ recording has (the interferometer force stands for the true force).
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from drivers.sim import SimRig
-from gripperd.actuation import InputMap
 from gripperd.config import Config
-from gripperd.design import Design, estimator_covariances
-from gripperd.engine import LoopEngine, Recorder
-from gripperd.metrics import lowpass_force, noise_reduction, overshoot_pct, step_figures
+from gripperd.harness import LockstepHarness, ScenarioResult
+from gripperd.metrics import format_step, noise_reduction, step_summary
 from gripperd.physics import Actuator
 from gripperd.supervisor import State
 
@@ -37,51 +31,8 @@ HOLD_S = 0.5
 independent estimation errors (correlation time ~5 ms) for a std good to a few per cent."""
 
 
-@dataclass
-class ScenarioResult:
-    summary: dict[str, Any]
-    text: str
-    samples: np.ndarray = field(repr=False)
-
-
-@dataclass
-class Bench:
-    """A rig, the engine on it and the recorder of its telemetry."""
-
-    cfg: Config
-    rig: SimRig
-    engine: LoopEngine
-    rec: Recorder
-    engine_s: float = 0.0
-
-    @classmethod
-    def build(cls, cfg: Config, seed: int | None, **rig_kw: Any) -> Bench:
-        rig = SimRig(cfg, seed=seed, **rig_kw)
-        rec = Recorder()
-        return cls(cfg, rig, LoopEngine(cfg, rig.as_rig(), sink=rec), rec)
-
-    def seconds(self, s: float) -> int:
-        return int(round(s * self.cfg.loop.rate_Hz))
-
-    def run(self, ticks: int, until: Callable[[], bool] | None = None) -> None:
-        """Run the engine, accumulating the time spent in it (the speed figure)."""
-        t0 = time.perf_counter()
-        self.engine.run(ticks, until=until)
-        self.engine_s += time.perf_counter() - t0
-
-    def run_until(self, cond: Callable[[], bool], limit_s: float, what: str) -> None:
-        self.run(self.seconds(limit_s), until=cond)
-        if not cond():
-            raise RuntimeError(f"simulation: {what} not reached within {limit_s:g} s "
-                               f"(state {State(self.engine.sup.state).name})")
-
-    def samples(self) -> np.ndarray:
-        self.engine.flush()
-        return self.rec.samples()
-
-
 def scenario_step(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
-    b = Bench.build(cfg, seed)
+    b = LockstepHarness.build(cfg, seed)
     sup = b.engine.sup
     b.run(b.seconds(0.002))
     sup.cmd_tare()
@@ -102,105 +53,13 @@ def scenario_step(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioR
         plot_grip(data, plot, title="gripperd simulate step: 10 uN grip on the simulated rig",
                   operating_voltage_V=cfg.design.operating_voltage_V)
         text += f"\n  plot           {plot}"
-    return _finish(b, summary, text, data)
-
-
-def _finish(b: Bench, summary: dict[str, Any], text: str, data: np.ndarray) -> ScenarioResult:
-    """Add the engine's speed: ticks run, time inside the engine, ticks per second."""
-    ticks = b.engine.ticks
-    rate = ticks / b.engine_s if b.engine_s > 0 else float("nan")
-    summary.update(ticks=ticks, engine_s=b.engine_s, ticks_per_s=rate,
-                   real_time_factor=rate / b.cfg.loop.rate_Hz)
-    text += (f"\n  engine         {ticks} ticks ({ticks / b.cfg.loop.rate_Hz:.3f} s of rig time)"
-             f" in {b.engine_s:.3f} s: {rate:,.0f} ticks/s ({rate / b.cfg.loop.rate_Hz:.1f}x"
-             " real time)")
-    return ScenarioResult(summary, text, data)
-
-
-def expected_std_at(d: Design, imap: InputMap, volts: float) -> float:
-    """The running filter's predicted estimate-error std when the plant sits at ``volts``.
-
-    The input noise is a voltage noise; in the model's input coordinate it is worth
-    du/dV = imap.slope(V) times more (the electrostatic force grows ~V), so the process noise
-    at the grip voltage is larger than at V_in0, where the design's optimum is computed.
-    """
-    _, post = estimator_covariances(d.model.A, d.Cy, d.M, d.Qw * imap.slope(volts) ** 2, d.Rv)
-    return float(np.sqrt((d.model.C @ post @ d.model.C.T).item()))
-
-
-def step_summary(cfg: Config, d: Design, imap: InputMap, data: np.ndarray) -> dict[str, Any]:
-    """SPEC's closed-loop table, measured on a recording of one grip."""
-    kalman_optimum_std_N = d.estimate_error_std_N
-    grip = np.flatnonzero(data["state"] == State.GRIP)
-    if grip.size == 0:
-        raise RuntimeError("the recording has no GRIP phase")
-    g = data[grip[0]:grip[-1] + 1]
-    t = g["t_s"] - g["t_s"][0]
-    f0 = float(g["reference_N"][0])
-    target = float(g["reference_N"][-1])
-    f_true = g["force_ifm_N"]
-    # the voltage excursion from the operating point (V_in0, or the scheduled contact voltage)
-    fig = step_figures(t, f_true, f0, target, g["voltage_cmd_V"] - g["voltage_cmd_V"][0])
-    # the same peak without the arms' ~1.8 kHz ringing (the amplifier's noise excites it in any
-    # design): the controller's own overshoot
-    lowpass = overshoot_pct(lowpass_force(f_true, cfg.loop.rate_Hz), f0, target)
-    steady = g[t >= 0.03]
-    err_true = steady["force_ifm_N"] - steady["reference_N"]
-    est_err = steady["force_est_N"] - steady["force_ifm_N"]
-    meas_err = steady["force_meas_N"] - steady["force_ifm_N"]
-    reduction = noise_reduction(est_err, meas_err)
-    meas_std = float(np.std(meas_err))
-    optimum = 1.0 - kalman_optimum_std_N / meas_std
-    v_grip = float(np.mean(steady["voltage_cmd_V"]))
-    at_grip = expected_std_at(d, imap, v_grip)
-    return {
-        "reference_N": target,
-        "operating_voltage_V": float(g["voltage_cmd_V"][0]),
-        "contact_force_N": f0,
-        **fig.as_dict(),
-        "overshoot_lowpass_pct": lowpass,
-        "force_error_mean_N": float(np.mean(err_true)),
-        "estimate_error_max_N": float(np.max(np.abs(est_err))),
-        "estimate_error_mean_N": float(np.mean(est_err)),
-        "estimate_error_std_N": float(np.std(est_err)),
-        "measurement_error_std_N": float(np.std(meas_err)),
-        "kalman_optimum_std_N": kalman_optimum_std_N,
-        "noise_reduction_pct": 100.0 * reduction,
-        "noise_reduction_optimum_pct": 100.0 * optimum,
-        "grip_voltage_V": v_grip,
-        "expected_std_at_grip_N": at_grip,
-        "noise_reduction_expected_at_grip_pct": 100.0 * (1.0 - at_grip / meas_std),
-        "steady_window_s": float(t[-1] - 0.03),
-    }
-
-
-def format_step(s: dict[str, Any]) -> str:
-    def row(name: str, value: str, bound: str) -> str:
-        return f"  {name:<14} {value:<18} {bound}"
-
-    return "\n".join([
-        f"gripperd simulate step  (seed {s['seed']}, noise {s['noise_profile']})",
-        row("reference", f"{s['reference_N'] * 1e6:.2f} uN", f"(contact force F0 "
-            f"{s['contact_force_N'] * 1e6:+.3f} uN)"),
-        row("t95", f"{s['t95_ms']:.2f} ms", "bound <= 6 ms"),
-        row("overshoot", f"{s['overshoot_pct']:.2f} %",
-            f"bound <= 2 % ({s['overshoot_lowpass_pct']:.2f} % below 1 kHz)"),
-        row("|dV| peak", f"{s['v_dev_peak_V']:.2f} V", "bound <= 10 V"),
-        row("mean error", f"{s['force_error_mean_N'] * 1e6:+.4f} uN", "bound |.| <= 0.1 uN"),
-        row("est. max err", f"{s['estimate_error_max_N'] * 1e6:.4f} uN", "bound <= 0.15 uN"),
-        row("est. std err", f"{s['estimate_error_std_N'] * 1e6:.4f} uN",
-            f"Kalman optimum {s['kalman_optimum_std_N'] * 1e6:.4f} uN"),
-        row("noise reduct.", f"{s['noise_reduction_pct']:.1f} %",
-            f"bound >= 90 %, optimum {s['noise_reduction_optimum_pct']:.1f} % at V_in0,"
-            f" {s['noise_reduction_expected_at_grip_pct']:.1f} % expected at"
-            f" {s['grip_voltage_V']:.1f} V"),
-    ])
+    return b.finish(summary, text, data)
 
 
 def scenario_noise(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
     """Fig 11: the Kalman filter on the gripped ball, static, then across a 10 V step (open
     loop, as the paper's identification experiment)."""
-    b = Bench.build(cfg, seed)
+    b = LockstepHarness.build(cfg, seed)
     sup = b.engine.sup
     sup.cmd_tare()
     b.run_until(lambda: sup.tared and sup.state == State.IDLE, 1.0, "tare")
@@ -250,12 +109,12 @@ def scenario_noise(cfg: Config, seed: int | None, plot: Path | None) -> Scenario
 
         plot_noise(data, t_step, plot)
         text += f"\n  plot           {plot}"
-    return _finish(b, out, text, data)
+    return b.finish(out, text, data)
 
 
 def scenario_static(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
     """Fig 4: free actuator (no ball), interferometer on the actuated arm's tip."""
-    b = Bench.build(cfg, seed, ball_present=False, interferometer_target="actuated")
+    b = LockstepHarness.build(cfg, seed, ball_present=False, interferometer_target="actuated")
     sup = b.engine.sup
     act = Actuator(cfg.actuator)
     volts = np.linspace(0.0, cfg.limits.voltage_max_V, 40)
@@ -294,7 +153,7 @@ def scenario_static(cfg: Config, seed: int | None, plot: Path | None) -> Scenari
         plot_static(volts, measured, model, linear,
                     act.tip_displacement(volts, "polynomial"), plot)
         text += f"\n  plot           {plot}"
-    return _finish(b, summary, text, b.samples())
+    return b.finish(summary, text, b.samples())
 
 
 def scenario_identify(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
@@ -307,18 +166,12 @@ def scenario_identify(cfg: Config, seed: int | None, plot: Path | None) -> Scena
     text = format_run(run)
     if plot is not None:
         text += "\n  plot           not available for this scenario"
-    return _finish(run.bench, summary, text, run.bench.samples())
-
-
-SCENARIOS: dict[str, Callable[[Config, int | None, Path | None], ScenarioResult]] = {
-    "step": scenario_step,
-    "noise": scenario_noise,
-    "static": scenario_static,
-    "identify": scenario_identify,
-}
+    return run.bench.finish(summary, text, run.bench.samples())
 
 
 def run_scenario(name: str, cfg: Config, seed: int | None = None,
                  plot: Path | None = None) -> ScenarioResult:
-    """Run one of SCENARIOS."""
-    return SCENARIOS[name](cfg, seed, plot)
+    """Run one of the registered experiments (gripperd.experiments) by name."""
+    from gripperd.experiments import BY_NAME
+
+    return BY_NAME[name].load()(cfg, seed, plot)

@@ -25,8 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from gripperd.bounds import bounds_for, misses, pass_counts
 from gripperd.config import Config
-from gripperd.scenarios import ScenarioResult, run_scenario
+from gripperd.harness import ScenarioResult
+from gripperd.scenarios import run_scenario
 
 MISMATCHES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("nominal", {}),
@@ -72,15 +74,13 @@ def study_robustness(cfg: Config, seed: int | None, plot: Path | None) -> Scenar
             ticks += s["ticks"]
             row[label] = {k: s[k] for k in FIGURES}
         rows.append(row)
-    limits_V = cfg.limits.voltage_max_V
+    bounds = bounds_for("robustness")
     for row in rows:
-        f = row["offset_free"]
-        row["offset_free_meets"] = bool(
-            abs(f["force_error_mean_N"]) <= 0.01 * 10e-6 and f["overshoot_pct"] <= 2.0
-            and f["t95_ms"] <= 8.0 and cfg.design.operating_voltage_V + f["v_dev_peak_V"]
-            <= limits_V)
-    summary = {"rows": rows, "ticks": ticks, "seed": seed,
-               "all_offset_free_met": all(r["offset_free_meets"] for r in rows)}
+        row["offset_free_misses"] = misses(row["offset_free"], bounds)
+        row["offset_free_meets"] = not row["offset_free_misses"]
+    counts = pass_counts((r["offset_free"] for r in rows), bounds)
+    summary = {"rows": rows, "ticks": ticks, "seed": seed, "offset_free_pass": counts,
+               "all_offset_free_met": counts["pass_all"] == counts["n"]}
 
     def cell(f: dict[str, float]) -> str:
         return (f"{f['force_error_mean_N'] * 1e6:+7.3f} uN {f['overshoot_pct']:4.1f} % "
@@ -92,10 +92,12 @@ def study_robustness(cfg: Config, seed: int | None, plot: Path | None) -> Scenar
              f"  {'case':<27} {'paper design':<42} {'offset-free design':<42} bounds met",
              "  " + "-" * 125]
     for r in rows:
+        verdict = "yes" if r["offset_free_meets"] else "NO: " + ", ".join(r["offset_free_misses"])
         lines.append(f"  {r['case']:<27} {cell(r['paper']):<42} {cell(r['offset_free']):<42} "
-                     f"{'yes' if r['offset_free_meets'] else 'NO'}")
-    lines.append("  bounds for the offset-free design: |error| <= 0.1 uN, overshoot <= 2 %, "
-                 "t95 <= 8 ms, voltage within limits (overshoot judged on the raw force)")
+                     f"{verdict}")
+    lines.append(f"  offset-free design meets every bound in {counts['pass_all']} of {counts['n']} "
+                 "cases; bounds: " + ", ".join(f"{b.label} {b.text()}" for b in bounds
+                                              if b.figure in FIGURES))
     text = "\n".join(lines)
     if plot is not None:
         _plot(rows, plot)
@@ -118,8 +120,11 @@ def _plot(rows: list[dict[str, Any]], out: Path) -> None:
                 label="offset-free")
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
-    for ax, bounds in zip(axes, ((-0.1, 0.1), (2.0,), (8.0,)), strict=True):
-        for b in bounds:  # the offset-free design's bounds
+    table = {b.figure: b for b in bounds_for("robustness")}
+    err = table["force_error_mean_N"].limit * 1e6
+    for ax, lines_at in zip(axes, ((-err, err), (table["overshoot_pct"].limit,),
+                                   (table["t95_ms"].limit,)), strict=True):
+        for b in lines_at:  # the offset-free design's bounds
             ax.axvline(b, color="k", lw=0.8, ls="--")
     for i, r in enumerate(rows):  # a step that never settles has no bar: say so
         for dy, f in ((0.2, r["paper"]), (-0.2, r["offset_free"])):
@@ -157,11 +162,12 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
                                                 "estimate_error_max_N", "noise_reduction_pct")}
             except RuntimeError as exc:  # e.g. the ball squeezed beyond F_max at 60 V
                 row[label] = {"failed": str(exc)}
-        row["scheduled_misses"] = _spec_misses(row["scheduled"])
+        row["scheduled_misses"] = misses(row["scheduled"])
         row["scheduled_meets"] = not row["scheduled_misses"]
         rows.append(row)
-    summary = {"rows": rows, "seed": seed,
-               "all_scheduled_met": all(r["scheduled_meets"] for r in rows)}
+    counts = pass_counts(r["scheduled"] for r in rows)
+    summary = {"rows": rows, "seed": seed, "scheduled_pass": counts,
+               "all_scheduled_met": counts["pass_all"] == counts["n"]}
 
     def cell(f: dict[str, Any]) -> str:
         if "failed" in f:
@@ -172,7 +178,7 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
     lines = ["gripperd simulate sweep: 10 uN on balls of 60-95 um (operating V, mean error,"
              " overshoot, t95, |dV| peak; static dV: the voltage 10 uN needs at rest)",
              f"  {'ball':>6} {'touch':>7}   {'fixed V_in0 = 60 V':<46} {'scheduled':<46}"
-             f" {'static dV':>9}  SPEC"]
+             f" {'static dV':>9}  bounds"]
     for r in rows:
         s = r["scheduled"]
         static = (f"{s['grip_voltage_V'] - s['operating_voltage_V']:7.2f} V"
@@ -184,19 +190,7 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
         lines.append("  |dV| <= 10 V is the paper's figure at 60 V: a ball touched at a lower"
                      " voltage needs more volts for the same force (F ~ V^2), at rest as well as"
                      " at the peak")
+    lines.append(f"  scheduled design meets every bound on {counts['pass_all']} of {counts['n']}"
+                 " balls")
     return ScenarioResult(summary, "\n".join(lines), samples=np.zeros(0))
 
-
-def _spec_misses(s: dict[str, Any]) -> list[str]:
-    """The SPEC closed-loop bounds a step's figures miss (empty: all met)."""
-    if "failed" in s:
-        return ["failed"]
-    checks = (("t95", s["t95_ms"] <= 6.0), ("overshoot", s["overshoot_pct"] <= 2.0),
-              ("|dV|", s["v_dev_peak_V"] <= 10.0),
-              ("mean error", abs(s["force_error_mean_N"]) <= 0.1e-6),
-              ("estimate error", s["estimate_error_max_N"] <= 0.15e-6),
-              ("noise reduction", s["noise_reduction_pct"] >= 90.0))
-    return [name for name, ok in checks if not ok]
-
-
-STUDIES = {"robustness": study_robustness, "sweep": study_sweep}

@@ -7,7 +7,7 @@ import pytest
 
 from gripperd.compensator import LqgCompensator, MatrixCompensator
 from gripperd.design import NOISE_LEVELS, design
-from gripperd.scenarios import Bench
+from gripperd.harness import LockstepHarness
 from gripperd.studies import offset_free
 from gripperd.supervisor import State, Supervisor
 from tests.test_supervisor import FakeAmp, run
@@ -126,7 +126,7 @@ def test_smooth_reference_is_the_minimum_jerk_curve(paper_cfg):
 def test_tare_measures_the_readout_noise_and_picks_its_gains(sim_cfg):
     cfg = _with(sim_cfg, "design", noise_adaptive=True)
     for profile, level in (("paper", 1.0), ("worst_case", 2**3.5), ("none", 0.25)):
-        b = Bench.build(_with(cfg, "sim", noise_profile=profile), seed=0)
+        b = LockstepHarness.build(_with(cfg, "sim", noise_profile=profile), seed=0)
         sup = b.engine.sup
         sup.cmd_tare()
         b.run_until(lambda sup=sup: sup.tared, 1.0, "tare")

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from gripperd.design import design
+from gripperd.harness import LockstepHarness
 from gripperd.report import design_report, format_design
-from gripperd.scenarios import Bench, run_scenario
+from gripperd.scenarios import run_scenario
 from gripperd.studies import MISMATCHES, offset_free, scheduled, study_robustness
 from gripperd.supervisor import State
 
@@ -76,7 +77,7 @@ def test_no_windup_against_the_voltage_limit(sim_cfg):
     cfg = offset_free(sim_cfg.model_copy(update={
         "limits": sim_cfg.limits.model_copy(update={"voltage_max_V": 66.0})}))
     cfg = _sim(cfg, noise_profile="none")
-    b = Bench.build(cfg, 0)
+    b = LockstepHarness.build(cfg, 0)
     sup = b.engine.sup
     sup.cmd_grip(10e-6)  # needs ~68.5 V: unreachable, the chain clamps at 66 V
     b.run_until(lambda: sup.state == State.GRIP, 1.0, "GRIP")

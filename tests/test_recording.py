@@ -24,8 +24,9 @@ from gripperd.client import decode_telemetry_frame
 from gripperd.config import Config, load_config
 from gripperd.design import design
 from gripperd.messages import encode_telemetry, reply_ok
+from gripperd.metrics import step_summary
 from gripperd.report import design_report
-from gripperd.scenarios import run_scenario, step_summary
+from gripperd.scenarios import run_scenario
 from tests.test_ctl import FakeDaemon, default_handler
 from tests.zmq_fakes import ServedSocket
 

@@ -38,14 +38,14 @@ def test_low_voltage_balls_need_more_than_10V(sim_cfg):
 
 
 def test_sweep_names_what_each_ball_misses():
-    from gripperd.studies import _spec_misses
+    from gripperd.bounds import misses as _spec_misses
 
     ok = {"t95_ms": 3.4, "overshoot_pct": 1.0, "v_dev_peak_V": 8.5, "force_error_mean_N": 1e-8,
           "estimate_error_max_N": 1e-7, "noise_reduction_pct": 93.0}
     assert _spec_misses(ok) == []
-    assert _spec_misses(ok | {"v_dev_peak_V": 11.7}) == ["|dV|"]
+    assert _spec_misses(ok | {"v_dev_peak_V": 11.7}) == ["|dV| peak"]
     assert _spec_misses(ok | {"t95_ms": float("nan"), "noise_reduction_pct": 80.0}) == [
-        "t95", "noise reduction"]
+        "t95", "noise reduct."]
     assert _spec_misses({"failed": "F_max"}) == ["failed"]
 
 
