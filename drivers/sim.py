@@ -28,7 +28,7 @@ curve, so the static tip displacement reproduces ``Actuator.tip_displacement``.
 *Contact* with the ball: the jaw opening is such that the reference ball (``cfg.ball``) is touched
 at ``cfg.sim.contact_voltage_V``: ``gap_ref = y_static(V_contact)``; a ball of diameter d gives
 ``gap = gap_ref + (d_ref - d)``.  Contact begins when y >= gap.  In contact the plant is a
-Hammerstein model honouring both authorities of SPEC inconsistency 3::
+Hammerstein model honouring both authorities of docs/model.md, "Inconsistency 3"::
 
     x(k+1) = A17 x(k) + B17 w(k),   F(k) = C17 x(k),   w = phi(V) / G17,
 

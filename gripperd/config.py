@@ -53,7 +53,8 @@ class ActuatorParams(_Frozen):
     flexure_length_m: Positive
     u_of_v: Literal["solve", "polynomial"] = "solve"
     polynomial_u: tuple[Finite, ...] = Field(min_length=2)
-    # M_a and sigma_a are not published (SPEC inconsistency 3); these are documented assumptions.
+    # M_a and sigma_a are not published (docs/model.md, "Inconsistency 3"): these
+    # are documented assumptions.
     mass_kg: Positive
     damping_N_s_per_m: Positive
 
