@@ -1,6 +1,7 @@
 """The bench DAQ over USB serial (pyserial): the loop's clock, its force readout, its HV output.
 
-A USB-serial DAQ cannot give a per-sample round trip inside 50 us, so (DEVICES.md, decisions):
+A USB-serial DAQ cannot give a per-sample round trip inside 50 us, so (docs/devices.md, "DAQ
+(USB serial)"):
 
 * the DAQ streams hardware-timed samples in DATA frames of a few samples and **paces the loop**:
   ``DeviceClock.wait`` returns when sample k has arrived, reading a whole block (one ``read`` of
@@ -36,7 +37,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import serial
 
@@ -44,12 +45,8 @@ from drivers import daq_protocol as dp
 from drivers.daq_protocol import CODE_MAX, CODE_MIN, CODE_SPAN, NO_INDEX, Opcode
 from drivers.daq_protocol import DeviceFlag as Flag
 from drivers.daq_protocol import FrameType as T
-from drivers.hal import DriverError, Interferometer, Rig
-from drivers.hwconfig import DaqParams, check_against
-
-if TYPE_CHECKING:
-    from drivers.hvamp import MDT69xSerial
-    from gripperd.config import Config
+from drivers.hal import DriverError
+from drivers.hwconfig import DaqParams
 
 SerialFactory = Callable[..., Any]
 POLL_S = 0.005
@@ -669,6 +666,11 @@ class SerialDaq:
         meaningless, only the backlog counts."""
         return self._host_paced
 
+    @property
+    def identified(self) -> bool:
+        """The device's ID frame was read: DAC range, codes and limits are the device's."""
+        return self.info is not None
+
     def monitor_V(self) -> float:
         """The monitor channel (1) of the current sample, volts at the ADC."""
         return self._mo[self._i]
@@ -785,87 +787,3 @@ class DaqReadout:
 
     def read_vout(self) -> float:
         return self._daq.vout
-
-
-@dataclass
-class BenchRig(Rig):
-    """The bench behind the HAL, plus the handles needed to shut it down."""
-
-    daq: SerialDaq | None = None
-    control: MDT69xSerial | None = None
-
-    def close(self) -> None:
-        """0 V, HV disarmed, stream stopped, ports closed."""
-        self.amplifier.disable()
-        if self.daq is not None:
-            self.daq.close()
-        if self.control is not None:
-            self.control.close()
-
-
-def open_bench_rig(cfg: Config, *, serial_factory: SerialFactory | None = None,
-                   control_serial_factory: SerialFactory | None = None,
-                   sios_library: object | None = None,
-                   require_delay_match: bool = True) -> BenchRig:
-    """Build the bench rig from ``cfg.hardware``: check the configuration, connect the DAQ
-    (measuring the transport delay), the optional MDT69x control channel and interferometer."""
-    from drivers.hvamp import AnalogHVAmp, MDT69xSerial
-    from drivers.sios import open_interferometer
-
-    hw = cfg.hardware
-    if hw is None:
-        raise DriverError("the configuration has no [hardware] table (config/rig.toml)")
-    try:
-        check_against(hw, cfg)
-    except ValueError as exc:
-        raise DriverError(f"hardware configuration: {exc}") from None
-    if cfg.loop.clock != "device":
-        raise DriverError('the bench rig is paced by the DAQ: set loop.clock = "device"')
-    amp_hw = hw.amplifier
-    hv_max = min(cfg.limits.voltage_max_V, amp_hw.rated_max_V)
-    control = None
-    if amp_hw.kind == "mdt69x":
-        control = MDT69xSerial(amp_hw.port or "", max_voltage_V=hv_max, axis=amp_hw.axis,
-                               baud=amp_hw.baud, timeout_s=amp_hw.timeout_s,
-                               tolerance_V=amp_hw.readback_tolerance_V,
-                               serial_factory=control_serial_factory)
-        control.connect()
-    daq = SerialDaq(hw.daq, hv_max_V=hv_max, gain_V_per_V=amp_hw.gain_V_per_V,
-                    adc_range_V=(cfg.readout.adc_min_V, cfg.readout.adc_max_V),
-                    serial_factory=serial_factory)
-    try:
-        d = daq.connect()
-        if require_delay_match and d != cfg.design.transport_delay_samples:
-            raise DriverError(
-                f"measured transport delay {d} samples, but design.transport_delay_samples = "
-                f"{cfg.design.transport_delay_samples}: set it to {d} so the design models "
-                "the delay, and restart")
-        amp = AnalogHVAmp(daq, gain_V_per_V=amp_hw.gain_V_per_V, max_voltage_V=hv_max,
-                          slew_V_per_s=amp_hw.slew_V_per_s,
-                          monitor_V_per_V=amp_hw.monitor_V_per_V)
-        ifm: Interferometer = open_interferometer(hw.interferometer, library=sios_library)
-    except BaseException:
-        daq.close()
-        if control is not None:
-            control.close()
-        raise
-    return BenchRig(DeviceClock(daq), DaqReadout(daq), amp, ifm, name="bench", daq=daq,
-                    control=control)
-
-
-def measure_transport_delay(cfg: Config, *, serial_factory: SerialFactory | None = None
-                            ) -> tuple[int, DaqStats]:
-    """Connect the bench DAQ with HV disarmed, measure the transport delay, disconnect.  For
-    ``gripperd design`` (the delay states of the design) and bench checks."""
-    hw = cfg.hardware
-    if hw is None:
-        raise DriverError("the configuration has no [hardware] table (config/rig.toml)")
-    daq = SerialDaq(hw.daq, hv_max_V=min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V),
-                    gain_V_per_V=hw.amplifier.gain_V_per_V,
-                    adc_range_V=(cfg.readout.adc_min_V, cfg.readout.adc_max_V),
-                    serial_factory=serial_factory)
-    try:
-        d = daq.connect()
-    finally:
-        daq.close()
-    return d, daq.stats

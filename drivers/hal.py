@@ -33,6 +33,9 @@ class Clock(Protocol):
     """Paces the loop: ``wait`` returns when tick ``k`` is due (or its sample arrived)."""
 
     period_s: float
+    lockstep: bool
+    """True when the clock waits for the loop (simulated, or a host-paced emulator): the engine
+    then judges no lateness, since real time means nothing to it."""
 
     def wait(self) -> int:
         """Block until the next tick; return its index (0, 1, 2, ...)."""
@@ -98,6 +101,11 @@ class Rig:
     amplifier: Amplifier
     interferometer: Interferometer
     name: str = "rig"
+
+    def link_stats(self) -> dict[str, int] | None:
+        """Counters of the link to the device (CRC errors, resyncs, lost samples, ...), or None
+        for a rig without one (the simulated rig)."""
+        return None
 
     def close(self) -> None:
         """Leave the hardware safe: 0 V, amplifier disabled."""

@@ -12,7 +12,8 @@ firmware in the limits frame, which clamps every output again.
 setpoints only (millisecond round trips, ~0.1 V readback resolution: never in the loop).  On
 connect it turns echo off, checks ``id?``, reads the front-panel ``vlimit?`` and sets the axis
 limit (``xmax=``) to the configured maximum; it refuses setpoints above that maximum instead of
-clamping them.  Reply format as seen in public drivers (DEVICES.md (c)): the device may echo the
+clamping them.  Reply format as seen in public drivers (docs/devices.md, "Thorlabs MDT693B /
+MDT694B serial channel"): the device may echo the
 command, answers (values bracketed, e.g. ``[  24.8]``) and ends with the ``>`` prompt; an unknown
 command answers ``CMD_NOT_DEFINED``.  A ``*`` prompt means A-compatibility mode, which is refused.
 """
@@ -23,25 +24,43 @@ import contextlib
 import math
 import re
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import serial
 
 from drivers.daq_protocol import CODE_MIN, CODE_SPAN
 from drivers.hal import DriverError
 
-if TYPE_CHECKING:
-    from drivers.daq import SerialDaq
-
 _NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
+
+
+class DacLink(Protocol):
+    """What the analog amplifier needs of the link to the DAQ (``drivers.daq.SerialDaq`` is one):
+    the DAC's range and codes, the current sample, the output queue and the HV-enable line."""
+
+    period_s: float
+    dac_range_V: tuple[float, float]  # DAC output volts at the lowest and highest code
+    zero_code: int  # the code of 0 V at the amplifier input
+    limit_code: int  # the highest code the limits allow (the firmware clamps to it as well)
+    cur_id: int  # the sample the current tick answers (output tag)
+    armed: bool
+    identified: bool  # the DAC range and codes above are the device's (its ID was read)
+
+    def queue_output(self, code: int) -> None: ...
+
+    def arm(self) -> None: ...
+
+    def disarm(self) -> None: ...
+
+    def monitor_V(self) -> float: ...
 
 
 class AnalogHVAmp:
     """``hal.Amplifier`` through the DAQ's analog output and HV-enable line."""
 
-    def __init__(self, daq: SerialDaq, *, gain_V_per_V: float, max_voltage_V: float,
+    def __init__(self, daq: DacLink, *, gain_V_per_V: float, max_voltage_V: float,
                  slew_V_per_s: float, monitor_V_per_V: float | None = None) -> None:
-        if daq.info is None:
+        if not daq.identified:
             raise DriverError("the DAQ must be identified before the amplifier is used")
         lo, hi = daq.dac_range_V
         if lo > 0.0:

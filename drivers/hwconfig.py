@@ -43,6 +43,7 @@ class _Frozen(BaseModel):
 class DaqParams(_Frozen):
     """The USB-serial DAQ that samples Vout, drives the amplifier input and paces the loop."""
 
+    kind: Literal["serial"] = "serial"  # docs/daq-protocol.md over USB serial (drivers/daq.py)
     port: str = Field(min_length=1)  # e.g. /dev/serial/by-id/usb-...-if00 (stable across plugs)
     baud: Annotated[int, Field(gt=0)] = 2_000_000  # ignored by native USB CDC devices
     vid_pid: Annotated[str, Field(pattern=r"^[0-9a-fA-F]{4}:[0-9a-fA-F]{4}$")] | None = None

@@ -35,7 +35,7 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     if args.measure_delay:  # the bench DAQ's transport delay, HV disarmed, into the design
-        from drivers.daq import measure_transport_delay
+        from drivers.bench import measure_transport_delay
         from drivers.hal import DriverError
 
         try:
@@ -80,16 +80,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.clock is not None:
         cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"clock": args.clock})})
-    if cfg.loop.clock == "device":  # the bench: paced by the DAQ's samples, never simulated
-        from drivers.daq import open_bench_rig
-        from drivers.hal import DriverError
+    from drivers.bench import build_rig
+    from drivers.hal import DriverError
 
-        try:
-            rig = open_bench_rig(cfg)
-        except DriverError as exc:
-            raise UsageError(f"bench rig: {exc}") from None
-        return Daemon(cfg, rig=rig).serve(max_seconds=args.seconds)
-    return Daemon(cfg).serve(max_seconds=args.seconds)
+    try:
+        built = build_rig(cfg)
+    except DriverError as exc:
+        raise UsageError(f"{'bench' if cfg.hardware is not None else 'simulated'} rig: {exc}"
+                         ) from None
+    return Daemon(cfg, rig=built.rig, clock=built.host_clock).serve(max_seconds=args.seconds)
 
 
 def cmd_latency_test(args: argparse.Namespace) -> int:

@@ -65,6 +65,8 @@ class Histogram:
 class HostClock:
     """Paces ticks at ``period_s`` on the monotonic clock (HAL ``Clock``)."""
 
+    lockstep = False
+
     def __init__(self, period_s: float, spin_margin_s: float = 100e-6,
                  on_tick: Callable[[int], None] | None = None,
                  now_ns: Callable[[], int] = time.monotonic_ns,

@@ -1,11 +1,12 @@
 """`gripperd run`: the 20 kHz loop on the host clock with its ZeroMQ command and telemetry sockets.
 
-One Python thread does everything (DESIGN.md): the loop runs ``poll_every_ticks`` ticks at a
-time; between two chunks, inside the same tick's slack, it polls the ROUTER socket without
-blocking (``Poller.poll(0)``, at most ``max_commands_per_poll`` requests), publishes the status
-topic when due, and renders the supervisor's events as log lines.  Telemetry blocks leave from
-the engine's hand-off with a copying, non-blocking single-frame send.  libzmq's own I/O threads are
-created before the loop thread is made real-time, so they keep the normal policy.
+One Python thread does everything (docs/architecture.md, "One thread"): the loop runs
+``poll_every_ticks`` ticks at a time; between two chunks, inside the same tick's slack, it polls
+the ROUTER socket without blocking (``Poller.poll(0)``, at most ``max_commands_per_poll``
+requests), publishes the status topic when due, and renders the supervisor's events as log
+lines.  Telemetry blocks leave from the engine's hand-off with a copying, non-blocking
+single-frame send.  libzmq's own I/O threads are created before the loop thread is made
+real-time, so they keep the normal policy.
 
 SIGTERM and SIGINT ramp the actuator to 0 V (RELEASE) and exit 0.
 """
@@ -26,6 +27,7 @@ from urllib.parse import urlsplit
 import numpy as np
 import zmq
 
+from drivers.bench import build_rig
 from drivers.hal import Rig
 from gripperd import __version__, log
 from gripperd.clocks import Histogram, HostClock
@@ -70,22 +72,6 @@ def check_endpoint(endpoint: str, curve: bool) -> None:
                 "use ipc:// or tcp://127.0.0.1:PORT")
 
 
-def build_sim_rig(cfg: Config, spin_margin_s: float) -> tuple[Rig, HostClock]:
-    """The simulated rig paced in real time: each host tick advances the plant (n samples after
-    a skip, so the plant keeps real time)."""
-    from drivers.sim import SimRig
-
-    sim = SimRig(cfg)
-    step = sim.clock.wait
-
-    def advance(n: int) -> None:
-        for _ in range(n):
-            step()
-
-    clock = HostClock(1.0 / cfg.loop.rate_Hz, spin_margin_s, on_tick=advance)
-    return Rig(clock, sim.readout, sim.amplifier, sim.interferometer, name="sim"), clock
-
-
 @dataclass
 class Counters:
     commands: int = 0
@@ -104,13 +90,9 @@ class Daemon:
         self.cfg = cfg
         self.log = log.get()
         self.notifier = notifier if notifier is not None else Notifier.from_env(unset=True)
-        if rig is None:
-            if cfg.loop.clock == "sim":  # unpaced lockstep (tests): as fast as the CPU goes
-                from drivers.sim import SimRig
-
-                rig = SimRig(cfg).as_rig()
-            else:
-                rig, clock = build_sim_rig(cfg, cfg.loop.spin_margin_s)
+        if rig is None:  # the simulated rig (the bench rig is built by the caller: cli run)
+            built = build_rig(cfg)
+            rig, clock = built.rig, built.host_clock
         self.rig = rig
         self.clock = clock
         self.counters = Counters()
@@ -335,7 +317,7 @@ class Daemon:
             },
             "loop": self.loop_health(),
             # the bench DAQ's link: CRC errors, resyncs, lost samples, delay (device clock)
-            "daq": daq.stats.as_dict() if (daq := getattr(self.rig, "daq", None)) else None,
+            "daq": self.rig.link_stats(),
         }
 
     def _encode_status_fast(self, status: dict[str, Any]) -> bytes:

@@ -60,7 +60,7 @@ class LoopEngine:
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = period
         late_fault = self.cfg.loop.late_ticks_fault
-        paced = not getattr(rig.clock, "lockstep", False)
+        paced = not rig.clock.lockstep
         now = time.monotonic_ns
         t_wake = now()
         fill = tel.fill

@@ -12,7 +12,8 @@ import serial
 
 from drivers import daq_protocol as dp
 from drivers import hal
-from drivers.daq import DaqReadout, DeviceClock, SerialDaq, open_bench_rig
+from drivers.bench import open_bench_rig
+from drivers.daq import DaqReadout, DeviceClock, SerialDaq
 from drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode
 from drivers.daq_protocol import DeviceFlag as Flag
 from drivers.daq_protocol import FrameType as T
@@ -517,7 +518,7 @@ def test_cap_readout_calibration():
 
 
 def test_measure_transport_delay_for_the_design(rig_cfg):
-    from drivers.daq import measure_transport_delay
+    from drivers.bench import measure_transport_delay
 
     fw = FakeFirmware(delay=6, block=4)
     d, stats = measure_transport_delay(rig_cfg, serial_factory=fw)

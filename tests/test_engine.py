@@ -14,6 +14,8 @@ from gripperd.supervisor import State
 class LateClock:
     """Wraps the sim clock; reports every tick from ``late_from`` on as two periods late."""
 
+    lockstep = False  # a paced clock: the engine judges its lateness
+
     def __init__(self, inner, late_from: int):
         self.inner, self.late_from = inner, late_from
         self.period_s = inner.period_s

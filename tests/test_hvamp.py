@@ -231,7 +231,7 @@ def test_mdt_close_returns_to_zero_and_port_errors_are_driver_errors():
 
 
 def test_bench_rig_with_an_mdt69x_sets_its_limit_first():
-    from drivers.daq import open_bench_rig
+    from drivers.bench import open_bench_rig
     from gripperd.config import load_config
     from tests.conftest import ROOT
 
