@@ -32,6 +32,7 @@ from gripperd.client import (
     SequenceTracker,
     TelemetrySubscriber,
 )
+from gripperd.commands import TABLE, Command
 from gripperd.endpoints import (
     ENV_COMMAND,
     ENV_CURVE_CLIENT,
@@ -276,27 +277,37 @@ def _value(parse: Callable[[str], float], text: str) -> float:
         raise UsageError(str(exc)) from None
 
 
-def cmd_grip(args: argparse.Namespace) -> int:
-    force = _value(parse_force, args.force)
-    return _done(f"grip {format_force(force)}", _request(args, "grip", force_N=force))
+_UNITS: dict[str, tuple[Callable[[str], float], Callable[[float], str]]] = {
+    "force": (parse_force, format_force),
+    "voltage": (parse_voltage, format_voltage),
+}
 
 
-def cmd_setpoint(args: argparse.Namespace) -> int:
-    force = _value(parse_force, args.force)
-    return _done(f"setpoint {format_force(force)}", _request(args, "setpoint", force_N=force))
+def _table_command(command: Command) -> Callable[[argparse.Namespace], int]:
+    """gripperctl's subcommand for a command of the daemon's table: its argument parsed with
+    units, the request sent, ``<cmd>: ok (state S)`` or the reply as a table (``--json``: the
+    reply's payload as one JSON object)."""
 
-
-def cmd_move(args: argparse.Namespace) -> int:
-    volts = _value(parse_voltage, args.volts)
-    return _done(f"move to {format_voltage(volts)}", _request(args, "move", voltage_V=volts))
-
-
-def _simple(cmd: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        return _done(cmd, _request(args, cmd))
+        fields: dict[str, Any] = {}
+        what = command.name
+        if command.cli is not None:
+            parse, show = _UNITS[command.cli.unit]
+            value = _value(parse, getattr(args, command.cli.field))
+            fields[command.cli.field] = value
+            what = f"{command.name} {show(value)}"
+        payload = _payload(_request(args, command.name, **fields))
+        if getattr(args, "json", False):
+            _print_json(payload)
+            return EXIT_OK
+        if command.query:
+            print(format_table(payload))
+            return EXIT_OK
+        return _done(what, payload)
 
-    run.__name__ = f"cmd_{cmd}"
+    run.__name__ = f"cmd_{command.name}"
     return run
+
 
 
 # ----------------------------------------------------------------------------- monitor
@@ -795,24 +806,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         return p
 
-    p = add("status", cmd_status, "state, forces, voltage and loop health of the daemon")
-    p.add_argument("--json", action="store_true",
-                   help="one JSON object on stdout (the daemon's status reply)")
-    p = add("stats", cmd_stats, "the daemon's loop and timing statistics")
-    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    p = add("grip", cmd_grip, "close on the object and hold FORCE (tares first if never tared)")
-    p.add_argument("force", metavar="FORCE", help="grip force, e.g. 10uN, 10µN, 0.01mN or 10e-6")
-    p = add("setpoint", cmd_setpoint, "change the force reference while gripping")
-    p.add_argument("force", metavar="FORCE", help="new force reference, e.g. 12uN or 12e-6")
-    add("release", _simple("release"), "ramp the jaws open (to 0 V) and return to IDLE")
-    add("tare", _simple("tare"), "zero the force sensor (only in IDLE, jaws open)")
-    add("estop", _simple("estop"),
-        "emergency stop: 0 V at once, amplifier off, latched until reset "
-        "(software stop; not a substitute for the bench's hardware E-stop)")
-    add("reset", _simple("reset"), "clear a latched ESTOP or FAULT and return to IDLE")
-    p = add("move", cmd_move,
-            "ramp the actuator open loop to VOLTS and hold it (bench check; no force control)")
-    p.add_argument("volts", metavar="VOLTS", help="actuator voltage, e.g. 30, 30V or 500mV")
+    custom = {"status": cmd_status, "stats": cmd_stats}  # their own text; the rest generic
+    for command in TABLE:
+        p = add(command.name.replace("_", "-"),
+                custom.get(command.name) or _table_command(command), command.help)
+        if command.cli is not None:
+            p.add_argument(command.cli.field, metavar=command.cli.metavar, help=command.cli.help)
+        p.add_argument("--json", action="store_true",
+                       help="one JSON object on stdout (the daemon's reply)")
     p = add("monitor", cmd_monitor,
             "live view of state, forces, voltage and loop health from the telemetry socket")
     p.add_argument("--count", type=_positive_int, default=None, metavar="N",

@@ -31,6 +31,7 @@ from drivers.bench import build_rig
 from drivers.hal import Rig
 from gripperd import __version__, log
 from gripperd.clocks import Histogram, HostClock
+from gripperd.commands import BY_NAME
 from gripperd.config import Config, ConfigError
 from gripperd.endpoints import default_command_endpoint, default_telemetry_endpoint
 from gripperd.engine import LoopEngine
@@ -206,43 +207,31 @@ class Daemon:
         except ProtocolError as exc:
             self.counters.bad_requests += 1
             return reply_error(exc.request_id, exc.code, str(exc))
-        sup = self.sup
+        command = BY_NAME[req.cmd]
         try:
-            cmd = req.cmd
-            if cmd == "status":
-                return reply_ok(req.id, **self.status())
-            if cmd == "stats":
-                reply = reply_ok(req.id, **self.stats())
-                if req.reset:
-                    self.reset_stats()
-                return reply
-            if cmd == "describe":
-                return reply_ok(req.id, **self._describe)
-            if cmd == "grip":
-                sup.cmd_grip(req.force_N)
-            elif cmd == "setpoint":
-                sup.cmd_setpoint(req.force_N)
-            elif cmd == "release":
-                sup.cmd_release()
-            elif cmd == "tare":
-                sup.cmd_tare()
-            elif cmd == "estop":
-                sup.cmd_estop()
-            elif cmd == "reset":
-                sup.cmd_reset()
-            elif cmd == "move":
-                sup.cmd_move(req.voltage_V)
-            elif cmd == "hold_voltage":
-                sup.cmd_hold_voltage(req.dv_V)
-            self.log.info("command", cmd=cmd, id=req.id, **{
-                k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
-            return reply_ok(req.id, state=State(sup.state).name)
+            payload = command.run(self, req)
         except CommandError as exc:
             self.counters.refused += 1
             self.log.warning("command refused", cmd=req.cmd, code=exc.code, message=str(exc))
             return reply_error(req.id, exc.code, str(exc))
+        if payload is not None:
+            return reply_ok(req.id, **payload)
+        self.log.info("command", cmd=req.cmd, id=req.id, **{
+            k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
+        return reply_ok(req.id, state=State(self.sup.state).name)
 
     # ------------------------------------------------------------------ reports
+    def describe(self) -> dict[str, Any]:
+        """The ``describe`` reply (computed once at start)."""
+        return self._describe
+
+    def stats_reply(self, reset: bool) -> dict[str, Any]:
+        """The ``stats`` reply; with ``reset``, the histograms and counters start afresh."""
+        reply = self.stats()
+        if reset:
+            self.reset_stats()
+        return reply
+
     def _build_describe(self) -> dict[str, Any]:
         rep = design_report(self.cfg, self.engine.design)
         keys = ("A", "B", "C", "Kc", "Lc", "kalman_gain", "kalman_predictor_gain",

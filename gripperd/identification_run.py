@@ -31,6 +31,7 @@ On any failure or interrupt after the first ``hold_voltage``, the procedure send
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import time
 from collections.abc import Callable
@@ -338,14 +339,21 @@ class SimDriver:
         self._seen = 0
         self._rows = 0
 
+    @property
+    def sup(self) -> Any:
+        """The supervisor the command table's handlers act on (``commands.Host``)."""
+        return self.b.engine.sup
+
     def send(self, cmd: str, **args: float) -> None:
-        sup = self.b.engine.sup
-        call = {"grip": lambda: sup.cmd_grip(args["force_N"]),
-                "setpoint": lambda: sup.cmd_setpoint(args["force_N"]),
-                "hold_voltage": lambda: sup.cmd_hold_voltage(args["dv_V"]),
-                "release": sup.cmd_release}[cmd]
+        """One command through the daemon's table and request validation."""
+        from gripperd.commands import BY_NAME
+        from gripperd.messages import PROTOCOL_VERSION, ProtocolError, parse_request
+
         try:
-            call()
+            req = parse_request(json.dumps({"v": PROTOCOL_VERSION, "cmd": cmd, **args}).encode())
+            BY_NAME[cmd].run(self, req)
+        except ProtocolError as exc:
+            raise ExperimentError(f"{cmd} refused: {exc.code}: {exc}") from None
         except CommandError as exc:
             raise ExperimentError(f"{cmd} refused: {exc.code}: {exc}") from None
 

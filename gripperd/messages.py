@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import json
 import struct
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+from pydantic import Field, TypeAdapter, ValidationError
+
+from gripperd.commands import COMMANDS, REQUEST_MODELS, RequestId
 
 PROTOCOL_VERSION = 1
 MAX_REQUEST_BYTES = 4096
@@ -28,76 +30,8 @@ TOPIC_STATUS = b"STS\x00"
 TELEMETRY_HEADER = struct.Struct("<4sHHIQ")
 TELEMETRY_MAGIC = b"GRPT"
 
-Finite = Annotated[float, Field(allow_inf_nan=False, strict=False)]
-RequestId = int | str | None
-
-
-class _Request(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    v: Literal[1]
-    id: RequestId = None
-
-
-class StatusRequest(_Request):
-    cmd: Literal["status"]
-
-
-class StatsRequest(_Request):
-    cmd: Literal["stats"]
-    reset: bool = False  # start the histograms and counters afresh after this reply
-
-
-class DescribeRequest(_Request):
-    """The daemon's configuration (TOML text), design gains, telemetry columns, version."""
-
-    cmd: Literal["describe"]
-
-
-class GripRequest(_Request):
-    cmd: Literal["grip"]
-    force_N: Finite
-
-
-class SetpointRequest(_Request):
-    cmd: Literal["setpoint"]
-    force_N: Finite
-
-
-class ReleaseRequest(_Request):
-    cmd: Literal["release"]
-
-
-class TareRequest(_Request):
-    cmd: Literal["tare"]
-
-
-class EstopRequest(_Request):
-    cmd: Literal["estop"]
-
-
-class ResetRequest(_Request):
-    cmd: Literal["reset"]
-
-
-class MoveRequest(_Request):
-    cmd: Literal["move"]
-    voltage_V: Finite
-
-
-class HoldVoltageRequest(_Request):
-    cmd: Literal["hold_voltage"]
-    dv_V: Finite
-
-
-Request = Annotated[
-    StatusRequest | StatsRequest | DescribeRequest | GripRequest | SetpointRequest
-    | ReleaseRequest | TareRequest | EstopRequest | ResetRequest | MoveRequest
-    | HoldVoltageRequest,
-    Field(discriminator="cmd"),
-]
-_REQUEST = TypeAdapter(Request)
-COMMANDS = ("status", "stats", "describe", "grip", "setpoint", "release", "tare", "estop",
-            "reset", "move", "hold_voltage")
+Request = Annotated[Union[REQUEST_MODELS], Field(discriminator="cmd")]  # noqa: UP007
+_REQUEST: TypeAdapter[Any] = TypeAdapter(Request)
 
 
 class ProtocolError(Exception):
@@ -109,18 +43,50 @@ class ProtocolError(Exception):
         self.request_id = request_id
 
 
-def parse_request(raw: bytes) -> Request:
-    """Validate one request; raises ProtocolError with a clear message."""
+MAX_DEPTH = 8
+"""Deepest nesting a request may have (a valid one has depth 1)."""
+
+
+def _too_deep(raw: bytes) -> bool:
+    """More than ``MAX_DEPTH`` open brackets at once, counted outside strings (no recursion)."""
+    depth, in_str, esc = 0, False, False
+    for b in raw:
+        if in_str:
+            if esc:
+                esc = False
+            elif b == 0x5C:  # backslash
+                esc = True
+            elif b == 0x22:
+                in_str = False
+        elif b == 0x22:
+            in_str = True
+        elif b in (0x5B, 0x7B):
+            depth += 1
+            if depth > MAX_DEPTH:
+                return True
+        elif b in (0x5D, 0x7D):
+            depth -= 1
+    return False
+
+
+def parse_request(raw: bytes) -> Any:
+    """Validate one request (a model of ``gripperd.commands``); raises ProtocolError with a
+    clear message.  Size and nesting are checked before the JSON parser sees the bytes."""
     if len(raw) > MAX_REQUEST_BYTES:
         raise ProtocolError("too_large", f"request larger than {MAX_REQUEST_BYTES} bytes")
+    if _too_deep(raw):
+        raise ProtocolError("bad_request", f"request nested deeper than {MAX_DEPTH} levels")
     try:
         obj = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ProtocolError("bad_json", f"request is not JSON: {exc}") from None
     if not isinstance(obj, dict):
         raise ProtocolError("bad_request", "request must be a JSON object")
-    rid = obj.get("id") if isinstance(obj.get("id"), (int, str)) else None
-    if obj.get("v") != PROTOCOL_VERSION:
+    rid = obj.get("id")
+    if isinstance(rid, bool) or not isinstance(rid, (int, str)) or (
+            isinstance(rid, str) and len(rid) > 128):
+        rid = None
+    if type(obj.get("v")) is not int or obj["v"] != PROTOCOL_VERSION:
         raise ProtocolError("bad_version",
                             f"protocol version must be {PROTOCOL_VERSION} (field 'v')", rid)
     try:
