@@ -85,6 +85,8 @@ TABLE: tuple[Command, ...] = (
             lambda h, r: h.describe(), query=True),
     Command("version", "the daemon's software and protocol versions",
             lambda h, r: {"version": __version__, "protocol": 1}, query=True),
+    Command("limits", "the limits the daemon enforces: voltage, slew, force, reference ramp",
+            lambda h, r: h.sup.limits(), query=True),
     Command("grip", "close on the object and hold FORCE (tares first if never tared)",
             lambda h, r: h.sup.cmd_grip(r.force_N), fields=(("force_N", StrictFinite, ...),),
             cli=CliArg("force_N", "FORCE", "force",

@@ -131,6 +131,15 @@ class Supervisor:
         self.events: deque[tuple[int, str, str]] = deque(maxlen=4096)
 
     # ------------------------------------------------------------------ commands
+    def limits(self) -> dict[str, float]:
+        """The limits in force (SI units): what the safety chain and the commands enforce."""
+        lim = self.cfg.limits
+        return {"voltage_max_V": self.safety.v_max,
+                "slew_V_per_s": self.safety.slew_per_tick * self.cfg.loop.rate_Hz,
+                "approach_slew_V_per_s": lim.approach_slew_V_per_s,
+                "force_max_N": self.f_max, "force_ramp_N_per_s": lim.force_ramp_N_per_s,
+                "hold_voltage_max_V": 2.0 * self.cfg.design.voltage_bound_V}
+
     def _check_force(self, force_N: float) -> float:
         if not isinstance(force_N, (int, float)) or not math.isfinite(force_N):
             raise CommandError("bad_value", "force must be a finite number of newtons")

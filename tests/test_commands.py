@@ -75,3 +75,35 @@ def test_bad_id_is_not_echoed():
     with pytest.raises(ProtocolError) as exc:
         parse_request(b'{"v": 1, "id": true, "cmd": "nope"}')
     assert exc.value.request_id is None
+
+
+def test_limits_command_reports_the_configured_limits(sim_cfg):
+    from gripperd.compensator import LqgCompensator
+    from gripperd.design import design
+    from gripperd.supervisor import Supervisor
+
+    class Amp:
+        max_voltage_V = 200.0
+        enabled = False
+
+        def write_voltage(self, v):
+            pass
+
+        def disable(self):
+            pass
+
+        def enable(self):
+            pass
+
+    sup = Supervisor(sim_cfg, LqgCompensator(design(sim_cfg)), Amp())
+
+    class Host:
+        pass
+
+    host = Host()
+    host.sup = sup
+    req = parse_request(b'{"v": 1, "cmd": "limits"}')
+    got = next(c for c in TABLE if c.name == "limits").run(host, req)
+    assert got["voltage_max_V"] == sim_cfg.limits.voltage_max_V
+    assert got["force_max_N"] == sim_cfg.limits.force_max_N
+    assert got["slew_V_per_s"] == pytest.approx(sim_cfg.limits.slew_V_per_s)
