@@ -12,9 +12,13 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gripperd import __version__
-from gripperd.config import DEFAULT_CONFIG, ConfigError, load_config
+from gripperd.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+
+if TYPE_CHECKING:
+    from gripperd.design import Design
 
 
 class UsageError(Exception):
@@ -47,9 +51,27 @@ def cmd_design(args: argparse.Namespace) -> int:
                              "supports; use a faster DAQ link or smaller blocks")
         cfg = cfg.model_copy(update={"design": cfg.design.model_copy(
             update={"transport_delay_samples": delay})})
-    report = design_report(cfg, design(cfg))
+    d = design(cfg)
+    if args.show_tick:
+        print(tick_source(cfg, d), end="")
+        return 0
+    report = design_report(cfg, d)
     _emit(report, args.json, format_design(report))
     return 0
+
+
+def tick_source(cfg: Config, d: Design) -> str:
+    """The generated tick code for this design: the compensator's update/predict (every state
+    but GRIP) and the fused GRIP step (at the design's operating point)."""
+    from gripperd.actuation import InputMap
+    from gripperd.compensator import LqgCompensator
+    from gripperd.gripstep import build_grip_step
+    from gripperd.safety import SafetyChain
+
+    comp = LqgCompensator(d)
+    _, _, grip = build_grip_step(comp, InputMap(cfg), SafetyChain.from_config(cfg))
+    return ("# LqgCompensator.update / predict (gripperd/compensator.py)\n" + comp.source
+            + "\n# the fused GRIP step (gripperd/gripstep.py)\n" + grip)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -152,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("design", cmd_design, "model, gains and closed-loop figures of the LQG design")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.add_argument("--show-tick", action="store_true",
+                   help="print the tick code generated from the design (compensator and the "
+                        "fused GRIP step) instead of the report")
     p.add_argument("--measure-delay", action="store_true",
                    help="measure the bench DAQ's transport delay (HV disarmed) and design for it")
 

@@ -1,8 +1,7 @@
 """The runtime LQG compensator: the tick math as scalar Python, generated once from a Design.
 
-At 4x4 a numpy matrix product costs ~10x the same arithmetic written out on Python floats, so the
-matrices are unrolled into straight-line code with the gains as literals (``repr`` round-trips
-floats exactly); only the measurement-update gain M is read from a list, so that the offset-free
+The code is assembled from the line builders of gripperd/tickcode.py (which explains why it is
+generated); only the measurement-update gain M is read from a list, so that the offset-free
 design's gain stages can switch it.  The state lives in one preallocated list; nothing is
 allocated per tick beyond the floats themselves.
 
@@ -15,7 +14,8 @@ with the voltage actually applied, so the estimator never winds up against a cla
     x- = A x + B u_applied
 
 (Offset-free designs whose d is a gain error divide u by 1 + theta and carry d along with the
-input: ``gain_error_lines``.)
+input: ``gain_error_lines``.)  In GRIP the supervisor runs the fused step of gripperd/gripstep.py,
+built from the same lines; this class serves the other states and is that step's reference.
 
 ``MatrixCompensator`` is the same with numpy, the reference the generated code is tested against.
 """
@@ -27,12 +27,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from gripperd import tickcode
 from gripperd.design import GAIN_ERROR_BOUNDS, Design
-
-
-def _dot(coeffs: np.ndarray, names: list[str]) -> str:
-    terms = [f"{float(c)!r}*{n}" for c, n in zip(coeffs, names, strict=True) if c != 0.0]
-    return " + ".join(terms) if terms else "0.0"
 
 
 def gain_error_lines(d: Design, n: int, applied: str, fused: bool) -> tuple[list[str], list[str]]:
@@ -75,9 +71,7 @@ class LqgCompensator:
     """
 
     def __init__(self, d: Design):
-        A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
-        Cy, Kc = d.Cy.ravel(), d.Kc.ravel()
-        n = A.shape[0]
+        n = d.model.A.shape[0]
         self.n = n
         self.design = d
         self.s: list[float] = [0.0] * (n + 1)
@@ -86,32 +80,25 @@ class LqgCompensator:
         # gain-error disturbance: [input applied last (model coordinate), theta, scaled, the
         # input above which theta is trusted]
         self.g: list[float | bool] = [0.0, 0.0, False, math.inf]
-        x = [f"x{i}" for i in range(n)]
-        load = "; ".join(f"x{i} = s[{i}]" for i in range(n))
-        store = "; ".join(f"s[{i}] = x{i}" for i in range(n))
         control, advance = gain_error_lines(d, n, "u", fused=False)
         lines = [
             "def update(y, r, s=s, m=m, g=g):",
-            f"    {load}",
-            f"    e = y - ({_dot(Cy, x)})",
-            f"    {', '.join(f'm{i}' for i in range(n))}, = m",
-            *(f"    x{i} += m{i}*e" for i in range(n)),
-            f"    {store}",
-            f"    s[{n}] = {_dot(C, x)}",
-            f"    u = -({_dot(Kc, x)}) + {float(d.Lc)!r}*r",
+            *tickcode.measurement_update(d),
+            tickcode.force_estimate(d),
+            tickcode.control_law(d),
             *control,
             "    return u",
             "",
             "def predict(u, s=s, g=g):",
-            f"    {load}",
+            tickcode.load_state(n),
             *advance,
-            *(f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'u'])}" for i in range(n)),
+            *tickcode.time_update(d, "u"),
         ]
         self.source = "\n".join(lines) + "\n"
-        namespace: dict[str, object] = {"s": self.s, "m": self.m, "g": self.g}
-        exec(compile(self.source, "<lqg-tick>", "exec"), namespace)  # noqa: S102 - generated here
-        self.update: Callable[[float, float], float] = namespace["update"]  # type: ignore[assignment]
-        self.predict: Callable[[float], None] = namespace["predict"]  # type: ignore[assignment]
+        ns = tickcode.compile_tick(self.source, "lqg-tick", {"s": self.s, "m": self.m,
+                                                             "g": self.g})
+        self.update: Callable[[float, float], float] = ns["update"]  # type: ignore[assignment]
+        self.predict: Callable[[float], None] = ns["predict"]  # type: ignore[assignment]
         self._steady_per_volt = [float(v) for v in d.steady_state_per_volt]
 
     @property

@@ -19,15 +19,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-import numpy as np
-
+from gripperd import tickcode
 from gripperd.actuation import InputMap
-from gripperd.compensator import LqgCompensator, _dot, gain_error_lines
+from gripperd.compensator import LqgCompensator, gain_error_lines
 from gripperd.safety import SafetyChain
-
-
-def _lit(x: float) -> str:
-    return repr(float(x))
+from gripperd.tickcode import lit as _lit
 
 
 def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
@@ -36,21 +32,14 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
     """(step, counts, source): the fused GRIP tick for these pieces (``counts``, when given,
     is shared: the steps of several operating points count into one list)."""
     d = comp.design
-    A, B, C = d.model.A, d.model.B.ravel(), d.model.C.ravel()
-    Cy, Kc = d.Cy.ravel(), d.Kc.ravel()
     n = comp.n
-    x = [f"x{i}" for i in range(n)]
     v0 = imap.v0
     control, advance = gain_error_lines(d, n, "ue", fused=True)
     lines = [
         "def step(y, r, v_prev, s=s, m=m, g=g, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
-        "    " + "; ".join(f"x{i} = s[{i}]" for i in range(n)),
-        f"    e = y - ({_dot(Cy, x)})",
-        f"    {', '.join(f'm{i}' for i in range(n))}, = m",
-        *(f"    x{i} += m{i}*e" for i in range(n)),
-        "    " + "; ".join(f"s[{i}] = x{i}" for i in range(n)),
-        f"    s[{n}] = {_dot(C, x)}",
-        f"    u = -({_dot(Kc, x)}) + {_lit(d.Lc)}*r",
+        *tickcode.measurement_update(d),
+        tickcode.force_estimate(d),
+        tickcode.control_law(d),
         *control,
         "    if u != u:",
         "        return u",
@@ -114,11 +103,11 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
         else:
             lines.append(f"    {quad_eq}")
     lines += advance
-    lines += [f"    s[{i}] = {_dot(np.append(A[i], B[i]), [*x, 'ue'])}" for i in range(n)]
+    lines += tickcode.time_update(d, "ue")
     lines.append("    return v")
     source = "\n".join(lines) + "\n"
     counts = counts if counts is not None else [0, 0]
     ns: dict[str, object] = {"s": comp.s, "m": comp.m, "g": comp.g, "counts": counts,
                              "vt": imap._v_tab, "ut": imap._u_tab, "sqrt": math.sqrt}
-    exec(compile(source, "<grip-step>", "exec"), ns)  # noqa: S102 - generated here
+    tickcode.compile_tick(source, "grip-step", ns)
     return ns["step"], counts, source  # type: ignore[return-value]

@@ -48,3 +48,29 @@ def test_bumpless_reset_is_the_steady_state(paper_cfg):
     c.update(y, 0.0)
     np.testing.assert_allclose(np.array(c.state()), x, atol=1e-15)
     assert c.force_estimate == pytest.approx((d.model.C @ x).item(), rel=1e-12)
+
+
+def test_generated_tick_shows_in_tracebacks(sim_cfg):
+    """The generated source is registered with linecache: a traceback names the line."""
+    import traceback
+
+    from gripperd.compensator import LqgCompensator as Comp
+    from gripperd.design import design as make_design
+
+    comp = Comp(make_design(sim_cfg))
+    try:
+        comp.update(None, 0.0)  # type: ignore[arg-type]
+    except TypeError:
+        text = traceback.format_exc()
+    assert "<gripperd-lqg-tick-" in text
+    assert "e = y - (" in text  # the generated line itself, not just its number
+
+
+def test_show_tick_prints_both_generated_functions(capsys):
+    from gripperd.cli import main
+
+    assert main(["design", "--show-tick"]) == 0
+    out = capsys.readouterr().out
+    assert "def update(" in out and "def predict(" in out and "def step(" in out
+    assert out.count("u = -(") == 2  # the control law, once in each, from one builder
+    compile(out, "<shown>", "exec")  # what is shown is the code that runs: valid Python
