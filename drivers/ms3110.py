@@ -7,11 +7,11 @@ and checked at load.
 
 **No register writes, no programmer.**  The MS3110's serial programming protocol (register and
 EEPROM map, bit order, timing, EEPROM write voltage) is not publicly documented: no datasheet,
-code or thread giving it was found (docs/devices.md, DEVICES.md (a)).  This module therefore
-never talks to the chip; program it with the vendor's tools and copy the values into
-``[hardware.ms3110.config]``.  The transfer function recalled from the datasheet is unverified,
-so the force scale is an *empirical* calibration (``sensitivity_N_per_V``, ``offset_V``) fitted on
-the bench, not the datasheet constant.
+code or thread giving it was found (docs/devices.md, "MS3110 universal capacitive readout").
+This module therefore never talks to the chip; program it with the vendor's tools and copy the
+values into ``[hardware.ms3110.config]``.  The transfer function recalled from the datasheet is
+unverified, so the force scale is an *empirical* calibration (``sensitivity_N_per_V``,
+``offset_V``) fitted on the bench, not the datasheet constant.
 
 The one check that matters for the loop: the output low-pass corner must sit well below the
 Nyquist frequency of the 20 kHz sampling (here: corner <= fs/4), or noise above 10 kHz aliases

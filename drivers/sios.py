@@ -4,10 +4,11 @@ Validation only, never in the control path: the loop records the tip displacemen
 force, the estimator never sees it.  The vendor's ``siosifm`` library (``libsiosifm.so`` /
 ``siosifm.dll``) is loaded with ctypes from the configured path; its wire protocol is closed and
 is not re-implemented.  API, flags and error codes as in the public headers (``siosifmdll.h``,
-``siosifmdef.h``; DEVICES.md (b)).  Lifecycle: ``IfmInit`` -> ``IfmOpenUSB``/``COM``/``Network``/
-``Demo`` -> ``IfmSetTrigger`` -> ``IfmSetMeasurement(dev, flags, owr)`` -> ``IfmSetDeadPath``
-(before!) ``IfmSetToZero`` -> ``IfmStart``; then ``IfmValueCount``/``IfmGetValues`` (FIFO pop) and
-``IfmLengthValue`` (nanometres) / ``IfmStatus``; ``IfmStop``, ``IfmCloseDevice``, ``IfmClose``.
+``siosifmdef.h``; docs/devices.md, "SIOS interferometers").  Lifecycle: ``IfmInit`` ->
+``IfmOpenUSB``/``COM``/``Network``/``Demo`` -> ``IfmSetTrigger`` -> ``IfmSetMeasurement(dev,
+flags, owr)`` -> ``IfmSetDeadPath`` (before!) ``IfmSetToZero`` -> ``IfmStart``; then
+``IfmValueCount``/``IfmGetValues`` (FIFO pop) and ``IfmLengthValue`` (nanometres) /
+``IfmStatus``; ``IfmStop``, ``IfmCloseDevice``, ``IfmClose``.
 
 ``read_displacement`` is called every tick, so it returns a cached value and drains the
 library's FIFO only every ``poll_every_ticks`` calls (bounded work).  Beam breaks latch until

@@ -12,7 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NoReturn
 
 from gripperd import __version__
 from gripperd.config import DEFAULT_CONFIG, Config, ConfigError, load_config
@@ -23,6 +23,13 @@ if TYPE_CHECKING:
 
 class UsageError(Exception):
     """A bad command-line value; reported in one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (raised, so ``main`` prints one line and returns 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
 def _emit(obj: dict, as_json: bool, text: str) -> None:
@@ -140,10 +147,11 @@ def cmd_keygen(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="gripperd", description="LQG force control of the FT-G100 microgripper bench.")
     parser.add_argument("--version", action="version", version=f"gripperd {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                parser_class=_Parser)
 
     def add(name: str, func: Callable[[argparse.Namespace], int], help_: str
             ) -> argparse.ArgumentParser:
@@ -207,8 +215,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from drivers.emulator import main as emulator_main
 
         return emulator_main(argv[1:])
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         return args.func(args)
     except (ConfigError, UsageError) as exc:
         print(f"gripperd: error: {'; '.join(str(exc).splitlines())}", file=sys.stderr)

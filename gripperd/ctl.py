@@ -603,7 +603,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any] | None, str]:
-    """metrics.step_summary of the GRIP phase, or None and the reason there is none."""
+    """grip_summary.step_summary of the GRIP phase, or None and the reason there is none."""
     from gripperd import recording
     from gripperd.supervisor import State
 
@@ -619,7 +619,7 @@ def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any
         return None, f"no closed-loop figures: {exc}"
     from gripperd.actuation import InputMap
     from gripperd.design import design
-    from gripperd.metrics import step_summary
+    from gripperd.grip_summary import step_summary
 
     d = design(cfg)
     notes = []
@@ -642,7 +642,7 @@ def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from gripperd import recording
-    from gripperd.metrics import format_step
+    from gripperd.grip_summary import format_step
     from gripperd.plots import plot_grip
 
     src, out = Path(args.file), _writable(Path(args.out))

@@ -1,4 +1,4 @@
-"""In-situ identification of the gripped ball's small-signal dynamics (issue 9, part 3).
+"""In-situ identification of the gripped ball's small-signal dynamics.
 
 Input: the voltage deviation commanded to the actuator, u(k) = V_cmd(k) - V_base, and the force
 measured at the same ticks, y(k) (20 kHz; the sensor's white noise is ~0.4 uN rms, the input

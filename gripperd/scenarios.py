@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from gripperd.config import Config
+from gripperd.grip_summary import format_step, noise_reduction, step_summary
 from gripperd.harness import LockstepHarness, ScenarioResult
-from gripperd.metrics import format_step, noise_reduction, step_summary
 from gripperd.physics import Actuator
 from gripperd.supervisor import State
 
@@ -157,9 +157,10 @@ def scenario_static(cfg: Config, seed: int | None, plot: Path | None) -> Scenari
 
 
 def scenario_identify(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
-    """Issue 9: `gripperctl identify` on the simulated rig (repeated 10 V open-loop steps from
+    """`gripperctl identify` on the simulated rig (repeated 10 V open-loop steps from
     the grip voltage, OE fit), the fitted figures against the rig's true ones."""
-    from gripperd.identification_run import format_run, identify_in_simulation
+    from gripperd.identification_run import format_run
+    from gripperd.identification_sim import identify_in_simulation
 
     run = identify_in_simulation(cfg, seed)
     summary = {"seed": run.bench.rig.seed, **run.summary()}

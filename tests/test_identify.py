@@ -1,4 +1,4 @@
-"""In-situ identification (issue 9 part 3): the OE fit, the proposal, the experiment on the
+"""In-situ identification: the OE fit, the proposal, the experiment on the
 simulated rig, and the client-side procedure.  Fixed seeds, simulated clock."""
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ from gripperd.engine import LoopEngine
 from gripperd.identification_run import (
     ExperimentError,
     IdentificationRun,
-    identify_in_simulation,
     identify_on_daemon,
 )
+from gripperd.identification_sim import identify_in_simulation
 from gripperd.identify import (
     IdentificationError,
     identify,

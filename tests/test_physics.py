@@ -1,4 +1,4 @@
-"""The FT-G100 model against the figures the paper states (SPEC 'Figures the paper states')."""
+"""The FT-G100 model against the figures the paper states (docs/model.md, "The model in brief")."""
 
 import numpy as np
 import pytest
@@ -115,7 +115,8 @@ def test_linearisation_and_coupled_model(paper_cfg, act):
     assert lin.modes()[0][0] == pytest.approx(1775.5, rel=1e-3)
     coupled = g.coupled(60.0)
     assert coupled.A.shape == (4, 4)
-    # SPEC inconsistency 3: eq 16 with the printed M_b and k0 puts a mode far from eq 17's
+    # docs/model.md, "Inconsistency 3": eq 16 with the printed M_b and k0 puts a mode far from
+    # eq 17's
     freqs = [f for f, _ in coupled.modes()]
     assert max(freqs) > 10_000.0
     d = coupled.discretise(20000.0)

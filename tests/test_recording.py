@@ -23,8 +23,8 @@ from gripperd.actuation import InputMap
 from gripperd.client import decode_telemetry_frame
 from gripperd.config import Config, load_config
 from gripperd.design import design
+from gripperd.grip_summary import step_summary
 from gripperd.messages import encode_telemetry, reply_ok
-from gripperd.metrics import step_summary
 from gripperd.report import design_report
 from gripperd.scenarios import run_scenario
 from tests.test_ctl import FakeDaemon, default_handler

@@ -1,5 +1,5 @@
-"""The paper's experiments through the loop engine, lockstep with the simulated rig (SPEC's
-closed-loop acceptance table).  Fixed seeds, simulated clock."""
+"""The paper's experiments through the loop engine, lockstep with the simulated rig (the
+acceptance table of gripperd/bounds.py).  Fixed seeds, simulated clock."""
 
 import json
 import subprocess
@@ -115,7 +115,8 @@ def test_cli_text_and_errors():
     assert "ticks/s" in out.stdout
     bad = subprocess.run([sys.executable, "-m", "gripperd.cli", "simulate", "nope"],
                          capture_output=True, text=True)
-    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "unknown scenario" in bad.stderr
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1
+    assert "invalid choice: 'nope'" in bad.stderr
 
 
 def test_cli_output_into_a_closed_pipe_is_quiet():
