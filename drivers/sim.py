@@ -237,7 +237,17 @@ def _modal_form(a: np.ndarray, b: np.ndarray, c: np.ndarray
 
 
 class SimRig:
-    """The simulated FT-G100 bench: nonlinear free actuator, Hammerstein eq-17 contact, noises."""
+    """The simulated FT-G100 bench: nonlinear free actuator, Hammerstein eq-17 contact, noises.
+
+    ``SimRig(cfg)`` with ``cfg.sim.plant == "truth"`` gives the truth plant instead
+    (``drivers.truth.TruthRig``, a subclass with the same HAL objects)."""
+
+    def __new__(cls, cfg: Config, *args: object, **kwargs: object) -> SimRig:
+        if cls is SimRig and cfg.sim.plant == "truth":
+            from drivers.truth import TruthRig
+
+            return super().__new__(TruthRig)
+        return super().__new__(cls)
 
     def __init__(self, cfg: Config, *, seed: int | None = None,
                  noise_profile: str | None = None, ball_present: bool = True,

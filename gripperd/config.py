@@ -151,6 +151,13 @@ class DesignParams(_Frozen):
     # the nonlinear model for that operating point (gain scheduling); "none": grip at V_in0
     schedule: Literal["none", "contact"] = "none"
     schedule_range_V: tuple[Positive, Positive] = (20.0, 130.0)  # maps every 1 V in between
+    # What the design model knows beyond eq 17 (gripperd/design.py, augmented states): the
+    # MS3110 output low-pass on the measurement (0: none), and the amplifier's bandwidth on the
+    # input (first order; 0: infinite).  transport_delay_samples above is the third.
+    sensor_filter_Hz: NonNegative = 0.0
+    sensor_filter_poles: Literal[1, 2] = 2
+    sensor_filter_q: Positive = 0.7071  # 2 poles: quality factor (0.7071 = Butterworth)
+    amplifier_bandwidth_Hz: NonNegative = 0.0
 
 
 class LimitParams(_Frozen):
@@ -193,9 +200,59 @@ class AmplifierParams(_Frozen):
     slew_V_per_s: Positive
 
 
-class SimParams(_Frozen):
-    """The simulated rig: the plant may differ from the design model (mismatch studies)."""
+class TruthParams(_Frozen):
+    """The truth plant (drivers/truth.py), one draw of it: what a real FT-G100 bench has that
+    the design model does not.  Every value and its source: docs/model.md, "The truth plant"."""
 
+    # mechanics: each arm's own mode (the actuated arm free at the contact voltage, the sensing
+    # arm free), coupled through the ball; nominal: eq 17's two modes
+    actuation_mode_Hz: Positive = 1775.5
+    actuation_damping_ratio: Positive = 0.0324
+    sensing_mode_Hz: Positive = 1807.7
+    sensing_damping_ratio: Positive = 0.0174
+    sensing_stiffness_N_per_m: Positive = 6.48  # the sensing arm's true tip stiffness
+    # sensing chain: MS3110 output low-pass (0 Hz or 0 poles: none), sensitivity error
+    # (true S = S_n (1 + e)); the offset drift is sim.sensor_offset_drift_N_per_s
+    sensor_filter_Hz: NonNegative = 4000.0
+    sensor_filter_poles: Literal[0, 1, 2] = 2
+    sensor_filter_q: Positive = 0.7071
+    sensitivity_error: Annotated[float, Field(gt=-0.5, lt=0.5)] = 0.0
+    # actuation chain: first-order amplifier bandwidth (0: infinite; the slew limit is
+    # amplifier.slew_V_per_s), the DAQ's transport delay
+    amplifier_bandwidth_Hz: NonNegative = 10000.0
+    transport_delay_samples: Annotated[int, Field(ge=0, le=8)] = 2
+    # noise beyond the white of [noise]: 1/f (corner: where its PSD equals the white one) and
+    # mains with harmonics (amplitudes of 1x, 2x, 3x ... mains_Hz)
+    mains_Hz: Positive = 50.0
+    measurement_mains_V: tuple[NonNegative, ...] = (4e-4, 2e-4, 1.3e-4)
+    input_mains_V: tuple[NonNegative, ...] = (5e-3, 2.5e-3, 1.7e-3)
+    measurement_flicker_corner_Hz: NonNegative = 10.0
+    input_flicker_corner_Hz: NonNegative = 10.0
+
+
+class MonteCarloParams(_Frozen):
+    """The ranges ``gripperd simulate montecarlo`` draws truth plants from (uniform; factor
+    ranges log-uniform).  Sources: docs/model.md, "Monte Carlo"."""
+
+    mode_frequency_spread: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.123
+    damping_factor_range: tuple[Positive, Positive] = (0.5, 2.0)
+    gain_spread: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    ball_stiffness_factor_range: tuple[Positive, Positive] = (0.5, 2.0)
+    sensing_stiffness_range_N_per_m: tuple[Positive, Positive] = (6.44, 6.52)
+    sensitivity_error_spread: Annotated[float, Field(ge=0.0, lt=0.5)] = 0.05
+    offset_drift_spread_N_per_s: NonNegative = 1e-7
+    contact_voltage_range_V: tuple[Positive, Positive] = (58.0, 60.0)
+
+
+class SimParams(_Frozen):
+    """The simulated rig: the plant may differ from the design model (mismatch studies).
+
+    ``plant``: ``"design"`` is the design model itself (eq 17 in contact, drivers/sim.py), which
+    reproduces the paper's figures; ``"truth"`` the truth plant of drivers/truth.py."""
+
+    plant: Literal["design", "truth"] = "design"
+    truth: TruthParams = TruthParams()
+    montecarlo: MonteCarloParams = MonteCarloParams()
     seed: int = 0
     noise_profile: Literal["paper", "worst_case", "none"] = "paper"
     contact_voltage_V: Positive
