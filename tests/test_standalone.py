@@ -59,3 +59,15 @@ def test_the_patterns_catch_what_they_are_for():
     assert not ABSOLUTE.search("/etc/gripperd/rig.toml") and not ABSOLUTE.search("/dev/ttyACM0")
     assert not ABSOLUTE.search("/tmp/gripperd-daq") and not ABSOLUTE.search("https://x.org/work/")
     assert not ABSOLUTE.search("ProtectHome= hides /root and /home")
+
+
+def test_readme_and_architecture_list_every_module():
+    """A newcomer finds every module in the README's table and on the architecture page."""
+    readme = (ROOT / "README.md").read_text()
+    arch = (ROOT / "docs" / "architecture.md").read_text()
+    for pkg in ("gripperd", "drivers"):
+        for f in sorted((ROOT / pkg).glob("*.py")):
+            if f.name == "__init__.py":
+                continue
+            assert re.search(rf"`({pkg}/)?{re.escape(f.name)}`", readme), f"README: {pkg}/{f.name}"
+            assert re.search(rf"`({pkg}/)?{re.escape(f.name)}`", arch), f"architecture: {f.name}"
