@@ -1,27 +1,36 @@
-"""The DAQ emulator: the firmware side of docs/daq-protocol.md on a pty, backed by SimRig.
+"""The DAQ emulator: the DAQ firmware (``firmware/``, the C core a real board runs) on a pty,
+behind the simulated rig ``SimRig``.
 
 ``DaqEmulator`` opens a pty pair (``os.openpty``); the host opens the slave path (or ``link``,
 a symlink kept pointing at the current slave, like a udev ``/dev/serial/by-id`` name) with
-pyserial exactly as it would open the real DAQ.  The emulated firmware, per sample tick j:
-apply the output due for slot j-1 (the newest received with tag + D <= j-1, D = max(configured
-transport delay, the host's requested playout delay); later than its slot -> OUTPUT_LATE),
-clamped to the limits frame, to the simulated amplifier input; step the plant (``SimRig``);
-sample Vout (channel 0) and the HV monitor (channel 1); send a DATA frame every N samples with
-the echo of the last applied output (tag, applied slot).  Transport delay measured by the host
-= applied slot - tag = D.
+pyserial exactly as it would open the real DAQ.  The firmware logic of docs/daq-protocol.md
+(framing, commands, playout delay, echo, limits, watchdog, STATUS/HEARTBEAT, fault flags) is
+not in this module: it is the C core, built for the host (``firmware/port/host``, loaded with
+ctypes; ``firmware_library``) and driven here as a board would drive it.  This module is that
+board: its sample timer, its ADC and DAC (the simulated plant, which stays Python), its
+HV-enable line (the simulated amplifier), and its USB link (the pty).
 
-Pacing: ``lockstep=False`` streams at 20 kHz of real time (monotonic clock).  ``lockstep=True``
-is a test mode that runs as fast as the host answers: sample j is generated only once the host
-has answered sample j-1-D (an OUTPUT tag or a HEARTBEAT index), partial frames are sent while it
-waits, so the emulated delay is exact whatever the host's speed.
+Per sample tick j: the plant advances under the DAC code of [j-1, j) (``SimRig``), Vout
+(channel 0) and the HV monitor (channel 1) are converted to codes and handed to the core's ISR
+(``daq_isr_sample``), which returns, from ``daq_isr_output``, the DAC code for [j, j+1); the
+core's main loop (``daq_poll``) runs after every finished block and whenever the host wrote.
 
-Firmware watchdog: while armed, no valid host frame for ``watchdog_ms`` -> DAC to the 0 V code,
-HV disarmed, WATCHDOG_TRIPPED latched until ARM, a STATUS frame at once.
+Pacing: ``lockstep=False`` runs the sample clock at 20 kHz of real time (monotonic clock): the
+ticks due are run, with the core's clock at each tick's own time, when a block completes or the
+host wrote (the emulator sleeps until the next block is due, with 1 ns timer slack), then what
+the host sent is handed to the core: an output counts from the tick after its arrival, as on
+a board.  ``lockstep=True`` is a test mode that runs as fast as the host answers (ID caps
+``HOST_PACED``): the output for slot j is chosen only once the host has answered sample j-D
+(an OUTPUT tag or a HEARTBEAT index; ``daq_host_answered``), partial blocks are sent while it
+waits, so the delay is exact whatever the host's speed.  In both modes the core's clock is
+wall time, so its watchdog runs while the sample clock waits.
 
-Fault injection (thread-safe, from the test): ``drop_frames``, ``corrupt_frames`` (one bit
-flipped after the CRC), ``inject_garbage``, ``stall`` (nothing sent; in real-time mode samples
-keep being taken and arrive late), ``disconnect`` (the pty closes: EIO on the host; a new pty
-behind ``link`` after ``reconnect_after_s``), ``saturate`` (Vout code on a rail), ``trip_watchdog``.
+Fault injection (thread-safe, from the test), on the wire or the board, never in the core:
+``drop_frames`` and ``corrupt_frames`` (DATA frames; one bit flipped after the CRC),
+``inject_garbage``, ``stall`` (nothing sent; in real time the samples are still taken and
+queue in the board's TX FIFO), ``disconnect`` (the pty closes: EIO on the host, the core sees a
+link loss; a new pty behind ``link`` after ``reconnect_after_s``), ``saturate`` (Vout code on a
+rail), ``trip_watchdog`` (the core's watchdog action now).
 
 ``main(argv)`` runs one in the foreground and prints the path to open (for ``gripperd emulate``).
 """
@@ -30,37 +39,224 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import errno
 import os
 import select
 import signal
+import subprocess
 import sys
 import threading
 import time
 import tty
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from drivers import daq_protocol as dp
-from drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode, Result
+from drivers.cobs import CobsError, cobs_decode
+from drivers.daq_protocol import CODE_MAX, CODE_MIN
 from drivers.daq_protocol import DeviceFlag as Flag
 from drivers.daq_protocol import FrameType as T
 from drivers.sim import SimRig
 
-TX_LIMIT = 256 * 1024
-"""Bytes queued for the host beyond which DATA frames are dropped (TX overrun)."""
-STATUS_PERIOD_S = 0.25
-HEARTBEAT_PERIOD_S = 0.1
-REALTIME_POLL_S = 0.0005
-_HALF, _FULL = 1 << 31, 1 << 32
+FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
+LIBRARY = FIRMWARE_DIR / "build" / "host" / "libdaqfw.so"
+LIBRARY_ENV = "GRIPPERD_DAQFW_LIB"
+"""Environment variable naming a prebuilt host library (then nothing is built)."""
+WIRE_CHUNK = 16 * 1024
+"""Bytes taken from the board's TX FIFO at a time for the pty."""
+IDLE_POLL_S = 0.01
+LOCKSTEP_WAIT_S = 0.005
+MAX_CHANNELS = 2
+_STREAMING, _ARMED, _TRIPPED, _LIMITS = (int(Flag.STREAMING), int(Flag.ARMED),
+                                         int(Flag.WATCHDOG_TRIPPED), int(Flag.LIMITS_SET))
+_MASK32 = 0xFFFFFFFF
+PR_SET_TIMERSLACK = 29
 
 
-def _unwrap(idx32: int, ref: int) -> int:
-    return ref + ((idx32 - ref + _HALF) % _FULL) - _HALF
+# ------------------------------------------------------------------ the C core (host build)
+class DaqIdentity(ctypes.Structure):
+    """``daq_identity_t`` (firmware/include/daqfw/daq.h)."""
+
+    _fields_ = [("sample_rate_hz", ctypes.c_uint32), ("serial", ctypes.c_uint32),
+                ("max_block", ctypes.c_uint16), ("max_output_delay", ctypes.c_uint16),
+                ("min_output_delay", ctypes.c_uint16), ("default_watchdog_ms", ctypes.c_uint16),
+                ("caps", ctypes.c_uint16), ("dac_zero_code", ctypes.c_int16),
+                ("dac_abs_max_code", ctypes.c_int16), ("n_channels", ctypes.c_uint8),
+                ("dac_lo_v", ctypes.c_float), ("dac_hi_v", ctypes.c_float),
+                ("ch_lo_v", ctypes.c_float * MAX_CHANNELS),
+                ("ch_hi_v", ctypes.c_float * MAX_CHANNELS), ("name", ctypes.c_char * 16)]
 
 
+class DecoderStats(ctypes.Structure):
+    """``daq_decoder_stats_t`` (firmware/include/daqfw/proto.h)."""
+
+    _fields_ = [(n, ctypes.c_uint32) for n in ("frames", "crc_errors", "cobs_errors",
+                                                "malformed", "oversize", "resyncs",
+                                                "bytes_dropped")]
+
+
+_SNAPSHOT_U32 = ("counter", "flags")
+_SNAPSHOT_I32 = ("dac_code", "limit_code", "zero_code")
+_SNAPSHOT_REST = ("block_samples", "watchdog_ms", "output_delay", "channels", "stream_first",
+                  "host_progress", "trip_idx", "echo_valid", "applied_tag", "applied_idx",
+                  "rx_frames", "rx_errors", "late_outputs", "clamped_outputs", "tx_overruns",
+                  "watchdog_trips", "outputs_received", "outputs_applied", "commands",
+                  "data_frames", "samples", "faults", "tx_pending")
+
+
+class DaqSnapshot(ctypes.Structure):
+    """``daq_snapshot_t``: the core's counters and state."""
+
+    _fields_ = ([(n, ctypes.c_uint32) for n in _SNAPSHOT_U32]
+                + [(n, ctypes.c_int32) for n in _SNAPSHOT_I32]
+                + [(n, ctypes.c_uint32) for n in _SNAPSHOT_REST]
+                + [("decoder", DecoderStats)])
+
+
+class HostBoard(ctypes.Structure):
+    """``struct host_board`` (firmware/port/host/board_host.c): the emulated board's pins."""
+
+    _fields_ = [("dac_code", ctypes.c_int32), ("hv_on", ctypes.c_int32),
+                ("dac_writes", ctypes.c_uint32), ("hv_writes", ctypes.c_uint32),
+                ("time_us", ctypes.c_uint32), ("irq_depth", ctypes.c_int32),
+                ("irq_max_depth", ctypes.c_int32), ("irq_unbalanced", ctypes.c_int32)]
+
+
+_LIB: ctypes.PyDLL | None = None
+_LIB_LOCK = threading.Lock()
+
+
+def _build_library() -> None:
+    try:
+        r = subprocess.run(["make", "-s", "-C", str(FIRMWARE_DIR), "host"], capture_output=True,
+                           text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        raise RuntimeError(f"cannot build the DAQ firmware's host library ({exc}); a C "
+                           "compiler and make are required") from None
+    if r.returncode != 0:
+        raise RuntimeError("building the DAQ firmware's host library failed (a C compiler is "
+                           f"required):\n{r.stdout}{r.stderr}")
+
+
+def firmware_library() -> ctypes.PyDLL:
+    """The firmware core's host build, built first (``make -C firmware host``, a no-op when it
+    is up to date) unless ``$GRIPPERD_DAQFW_LIB`` names one.  Loaded as a ``PyDLL``: the calls
+    are a few microseconds and keep the GIL, so one emulator's core is never entered by two
+    threads at once."""
+    global _LIB
+    with _LIB_LOCK:
+        if _LIB is not None:
+            return _LIB
+        path = os.environ.get(LIBRARY_ENV)
+        if not path:
+            _build_library()
+            path = str(LIBRARY)
+        lib = ctypes.PyDLL(path)
+        vp, u32, i = ctypes.c_void_p, ctypes.c_uint32, ctypes.c_int
+        size = ctypes.c_size_t
+        sigs = {
+            "host_size": ([], size), "host_identity_size": ([], size),
+            "host_snapshot_size": ([], size), "host_decoder_size": ([], size),
+            "host_init": ([vp, ctypes.POINTER(DaqIdentity), u32], None),
+            "host_sample": ([vp, i, i], i), "host_output": ([vp], i),
+            "host_isr": ([vp, i, i], i), "host_flush_block": ([vp], None),
+            "host_poll": ([vp], None), "host_poll_due_us": ([vp], u32),
+            "host_answered": ([vp, ctypes.POINTER(u32)], i), "host_flags": ([vp], u32),
+            "host_block_remaining": ([vp], u32), "host_link_down": ([vp], None),
+            "host_watchdog_trip": ([vp], None), "host_fault": ([vp], None),
+            "host_snapshot": ([vp, ctypes.POINTER(DaqSnapshot)], None),
+            "host_link_put": ([vp, ctypes.c_char_p, size], size),
+            "host_link_peek": ([vp, ctypes.c_char_p, size], size),
+            "host_link_drop": ([vp, size], None), "host_link_pending": ([vp], size),
+            "host_link_clear": ([vp], None),
+        }
+        for name, (args, res) in sigs.items():
+            fn = getattr(lib, name)
+            fn.argtypes, fn.restype = args, res
+        for name, struct in (("host_identity_size", DaqIdentity),
+                             ("host_snapshot_size", DaqSnapshot)):
+            if getattr(lib, name)() != ctypes.sizeof(struct):
+                raise RuntimeError(f"{path}: {struct.__name__} does not match the C layout")
+        _LIB = lib
+        return lib
+
+
+class FirmwareCore:
+    """One DAQ firmware core on the host port: its board's pins (``board``), its link FIFOs,
+    its ISR halves and main loop.  ``time_s`` sets the board's microsecond clock."""
+
+    def __init__(self, identity: DaqIdentity, time_s: float) -> None:
+        lib = firmware_library()
+        self.lib = lib
+        self._mem = ctypes.create_string_buffer(lib.host_size())
+        self.h = ctypes.cast(self._mem, ctypes.c_void_p)
+        self.board = HostBoard.from_buffer(self._mem)
+        lib.host_init(self.h, ctypes.byref(identity), _us(time_s))
+        self._peek = ctypes.create_string_buffer(WIRE_CHUNK)
+        self._need = ctypes.c_uint32()
+
+    def set_time(self, t_s: float) -> None:
+        self.board.time_us = _us(t_s)
+
+    def snapshot(self) -> DaqSnapshot:
+        s = DaqSnapshot()
+        self.lib.host_snapshot(self.h, ctypes.byref(s))
+        return s
+
+    def flags(self) -> int:
+        return self.lib.host_flags(self.h)
+
+    def poll(self) -> None:
+        self.lib.host_poll(self.h)
+
+    def poll_due_s(self) -> float:
+        return self.lib.host_poll_due_us(self.h) * 1e-6
+
+    def answered(self) -> tuple[bool, int]:
+        ok = self.lib.host_answered(self.h, ctypes.byref(self._need))
+        return bool(ok), self._need.value
+
+    def put(self, data: bytes) -> None:
+        """Hand bytes from the host to the link, running the main loop while its FIFO is full."""
+        view = memoryview(data)
+        while view:
+            k = self.lib.host_link_put(self.h, bytes(view[:65536]), min(len(view), 65536))
+            view = view[k:]
+            self.poll()
+
+    def take(self) -> bytes:
+        """Up to WIRE_CHUNK bytes for the host, cut after the last complete frame (the whole
+        chunk if it holds no delimiter), removed from the link's FIFO."""
+        n = self.lib.host_link_peek(self.h, self._peek, WIRE_CHUNK)
+        if not n:
+            return b""
+        data = self._peek.raw[:n]
+        end = data.rfind(b"\x00") + 1
+        if end == 0 and n < WIRE_CHUNK:
+            return b""  # half a frame: the core is still writing it
+        data = data[:end] if end else data
+        self.lib.host_link_drop(self.h, len(data))
+        return data
+
+    def pending(self) -> int:
+        return self.lib.host_link_pending(self.h)
+
+
+def _us(t_s: float) -> int:
+    return int(t_s * 1e6) & _MASK32
+
+
+def _set_timer_slack() -> None:
+    """1 ns timer slack for the calling thread (Linux): the emulator wakes at each block's
+    time, not up to 50 us later."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+
+
+# ------------------------------------------------------------------ the emulated board
 @dataclass
 class EmulatorStats:
     samples: int = 0
@@ -82,8 +278,13 @@ class EmulatorStats:
     commands: int = 0
 
 
+_CORE_STATS = ("samples", "data_frames", "tx_overruns", "rx_frames", "rx_errors",
+               "outputs_received", "outputs_applied", "late_outputs", "clamped_outputs",
+               "watchdog_trips", "commands")
+
+
 class DaqEmulator:
-    """The emulated DAQ firmware on a pty (see the module docstring)."""
+    """The emulated DAQ on a pty: the firmware core behind SimRig (see the module docstring)."""
 
     def __init__(self, cfg, *, delay_samples: int = 0, lockstep: bool = False,
                  link: str | Path | None = None, seed: int | None = None,
@@ -107,54 +308,33 @@ class DaqEmulator:
         self.mon_range = monitor_range_V
         self.mon_ratio = monitor_V_per_V if monitor_V_per_V is not None else 1.0 / self.gain
         self.dac_range = (0.0, cfg.amplifier.input_max_V)
-        self.zero_code = CODE_MIN
-        self.identity = dp.Identity(
-            n_channels=2, fw_version=(1, 0), sample_rate_Hz=round(cfg.loop.rate_Hz),
-            max_block=max_block, max_output_delay=max_output_delay, serial=serial_number,
-            dac_range_V=self.dac_range, dac_abs_max_code=dac_abs_max_code, name=name,
-            adc_ranges_V=(self.adc_range, self.mon_range),
-            caps=dp.CAP_HOST_PACED if lockstep else 0)
-        self.stats = EmulatorStats()
-        self.decoder = dp.Decoder()
+        self.zero_code = CODE_MIN  # the DAC spans 0..input_max_V: 0 V is its lowest code
+        ident = DaqIdentity(
+            sample_rate_hz=round(cfg.loop.rate_Hz), serial=serial_number, max_block=max_block,
+            max_output_delay=max_output_delay, min_output_delay=delay_samples,
+            default_watchdog_ms=default_watchdog_ms,
+            caps=dp.CAP_HOST_PACED if lockstep else 0, dac_zero_code=self.zero_code,
+            dac_abs_max_code=dac_abs_max_code, n_channels=2, dac_lo_v=self.dac_range[0],
+            dac_hi_v=self.dac_range[1], name=name.encode("ascii")[:16])
+        for c, (lo, hi) in enumerate((self.adc_range, self.mon_range)):
+            ident.ch_lo_v[c], ident.ch_hi_v[c] = lo, hi
+        self._t0 = time.monotonic()  # power on: sample 0 is due now
+        self.core = FirmwareCore(ident, self._t0)
+        self._py = EmulatorStats()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = False
         self.error: BaseException | None = None
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
-        # firmware state
-        self.streaming = False
-        self.armed = False
-        self.tripped = False
-        self.limit_code: int | None = None
-        self.block = 20
-        self.watchdog_ms = default_watchdog_ms
-        self.requested_delay = 0
-        self.channels = 2
-        self.k = 0  # the free-running sample counter: index of the next sample
-        self.dac_code = self.zero_code
-        self.applied_tag = -1
-        self.applied_slot = -1
-        self.applied_log: deque[tuple[int, int, int]] = deque(maxlen=100_000)
-        self.trip_sample = -1
-        self._echo = False
-        self._late_flag = self._clamp_flag = self._overrun_flag = False
-        self._outq: deque[tuple[int, int]] = deque()
-        self._host_progress = -1
-        self._stream_first = 0
+        # the board
+        self.k = 0  # the sample timer: index of the next sample (the core's counter)
+        self._hv = False
+        self._dac = self.zero_code
+        self._output_due = False  # lockstep: sample k-1 is taken, its output not chosen yet
         self._undelivered: list[tuple[int, int]] = []
-        self._pend: list[int] = []
-        self._pend_first = 0
-        self._pend_sat = False
         self._blocked_since: float | None = None
-        self._rt_t0 = 0.0
-        self._rt_k0 = 0
-        self._rt_last = 0.0
-        self._tx = bytearray()
-        self._tx_seq = 0
-        self._last_rx = time.monotonic()
-        self._next_status = 0.0
-        self._next_heartbeat = 0.0
+        self._wire = bytearray()  # frames taken from the TX FIFO, not yet written to the pty
         # injected faults
         self._drop = 0
         self._corrupt = 0
@@ -170,6 +350,51 @@ class DaqEmulator:
         self.slave_name = ""
         self._open_pty()
 
+    # ------------------------------------------------------------------ the core's state
+    def _flags(self) -> int:
+        return self.core.flags()
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._flags() & _ARMED)
+
+    @property
+    def tripped(self) -> bool:
+        return bool(self._flags() & _TRIPPED)
+
+    @property
+    def streaming(self) -> bool:
+        return bool(self._flags() & _STREAMING)
+
+    @property
+    def dac_code(self) -> int:
+        return self.core.snapshot().dac_code
+
+    @property
+    def limit_code(self) -> int | None:
+        """The limits frame's ceiling, None before one was accepted."""
+        s = self.core.snapshot()
+        return s.limit_code if s.flags & _LIMITS else None
+
+    @property
+    def trip_sample(self) -> int:
+        """The sample counter when the watchdog last tripped."""
+        return self.core.snapshot().trip_idx
+
+    @property
+    def effective_delay(self) -> int:
+        """The playout delay the core applies: max(its own, the host's)."""
+        return self.core.snapshot().output_delay
+
+    @property
+    def stats(self) -> EmulatorStats:
+        s = self.core.snapshot()
+        with self._lock:
+            out = EmulatorStats(**vars(self._py))
+        for name in _CORE_STATS:
+            setattr(out, name, getattr(s, name))
+        return out
+
     # ------------------------------------------------------------------ pty
     @property
     def port(self) -> str:
@@ -182,8 +407,6 @@ class DaqEmulator:
         os.set_blocking(master, False)
         self._master, self._slave = master, slave
         self.slave_name = os.ttyname(slave)
-        self.decoder.reset()
-        self._tx.clear()
         if self.link is not None:
             tmp = self.link.with_name(self.link.name + ".tmp")
             with contextlib.suppress(FileNotFoundError):
@@ -200,7 +423,7 @@ class DaqEmulator:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> DaqEmulator:
-        """Run the firmware in a daemon thread."""
+        """Run the board in a daemon thread."""
         self._stop = False
         self._thread = threading.Thread(target=self.run, name="daq-emulator", daemon=True)
         self._thread.start()
@@ -267,14 +490,16 @@ class DaqEmulator:
         self._wake()
 
     def trip_watchdog(self) -> None:
+        """The firmware's watchdog action now (DAC to 0 V, HV off, latched, STATUS)."""
         with self._lock:
             self._trip_req = True
         self._wake()
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> None:
-        """The firmware loop (blocks until ``stop``); an unexpected error ends it, kept in
-        ``error`` (the host then sees a stall)."""
+        """The board (blocks until ``stop``); an unexpected error ends it, kept in ``error``
+        (the host then sees a stall)."""
+        _set_timer_slack()
         try:
             self._loop()
         except BaseException as exc:  # keep it for the test or main() to report
@@ -282,13 +507,25 @@ class DaqEmulator:
             raise
 
     def _loop(self) -> None:
+        core = self.core
         while not self._stop:
             now = time.monotonic()
-            timeout = self._timeout(now)
-            master = self._master
-            rlist = [self._wake_r] if master is None else [self._wake_r, master]
-            wlist = [master] if master is not None and self._tx and not self._stalled(now) \
-                else []
+            if not self.lockstep:
+                self._run_due_ticks(now)
+            core.set_time(now)
+            self._service(now)
+            if self._master is not None:
+                self._receive()
+            core.poll()
+            self._sync_amplifier()
+            if self.lockstep and not self._stalled(now):
+                self._run_lockstep(now)
+            if self._master is not None and not self._stalled(now):
+                self._transmit()
+            timeout = self._timeout(time.monotonic())
+            rlist = [self._wake_r] if self._master is None else [self._wake_r, self._master]
+            wlist = ([self._master] if self._master is not None and self._wire
+                     and not self._stalled(now) else [])
             try:
                 r, _, _ = select.select(rlist, wlist, [], timeout)
             except (OSError, ValueError):
@@ -296,27 +533,26 @@ class DaqEmulator:
             if self._wake_r in r:
                 with contextlib.suppress(OSError):
                     os.read(self._wake_r, 4096)
-            if master is not None and master in r:
-                self._receive()
-            self._service(time.monotonic())
-            if self._master is not None and self._tx and not self._stalled(time.monotonic()):
-                self._transmit()
 
     def _stalled(self, now: float) -> bool:
         return now < self._stall_until
 
     def _timeout(self, now: float) -> float:
+        """Until the next thing to do: the core's timed work (watchdog, STATUS, HEARTBEAT),
+        the next block (real time), the host's answer (lockstep), the end of a stall."""
+        t = min(self.core.poll_due_s(), IDLE_POLL_S)
         if self._master is None:
-            return 0.01
-        if self.streaming:
-            if not self.lockstep:
-                return REALTIME_POLL_S
-            if self._stalled(now):
-                return max(0.0, self._stall_until - now)
-            if self._gate_open():
-                return 0.0
-            return 0.005
-        return 0.01
+            return t
+        if self._stalled(now):
+            t = min(t, self._stall_until - now)
+        elif self.lockstep:
+            if self.core.flags() & _STREAMING:
+                t = min(t, 0.0 if self._may_tick() else LOCKSTEP_WAIT_S)
+        else:
+            left = self.core.lib.host_block_remaining(self.core.h)
+            if left:  # wake when the block's last sample is due
+                t = min(t, self._t0 + (self.k + left - 1) * self.period_s - now)
+        return max(0.0, t)
 
     def _receive(self) -> None:
         try:
@@ -327,179 +563,80 @@ class DaqEmulator:
             if exc.errno == errno.EIO:  # no process holds the slave open: nothing to read
                 return
             raise
-        errs = self.decoder.stats
-        before = errs.crc_errors + errs.cobs_errors + errs.malformed
-        for f in self.decoder.feed(data):
-            self._last_rx = time.monotonic()
-            self.stats.rx_frames += 1
-            try:
-                self._handle(f)
-            except dp.ProtocolError:
-                self.stats.rx_errors += 1
-        self.stats.rx_errors += errs.crc_errors + errs.cobs_errors + errs.malformed - before
+        if data:
+            self.core.put(data)
 
     def _transmit(self) -> None:
+        """Move frames from the board's TX FIFO to the pty, through the wire's faults."""
+        if len(self._wire) < WIRE_CHUNK:
+            with self._lock:
+                garbage, self._garbage = bytes(self._garbage), bytearray()
+            data = self.core.take()
+            if data and (self._drop or self._corrupt):
+                data = self._wire_faults(data)
+            self._wire += data + garbage
+        if not self._wire:
+            return
         try:
-            n = os.write(self._master, self._tx)  # type: ignore[arg-type]
+            n = os.write(self._master, self._wire)  # type: ignore[arg-type]
         except BlockingIOError:
             return
         except OSError as exc:
             if exc.errno == errno.EIO:
                 return
             raise
-        del self._tx[:n]
+        del self._wire[:n]
 
-    # ------------------------------------------------------------------ host frames
-    def _handle(self, f: dp.Frame) -> None:
-        if f.type == T.OUTPUT:
-            codes = dp.parse_output(f)
-            tag = _unwrap(f.idx, self.k)
-            self.stats.outputs_received += len(codes)
-            q = self._outq
-            for i, c in enumerate(codes):
-                if tag + i <= self.applied_tag:
-                    self.stats.late_outputs += 1
-                    self._late_flag = True
+    def _wire_faults(self, data: bytes) -> bytes:
+        """Drop or corrupt the next DATA frames in these bytes (whole frames)."""
+        out = bytearray()
+        for part in data.split(b"\x00")[:-1]:
+            raw = None
+            if part and (self._drop or self._corrupt):
+                with contextlib.suppress(CobsError):
+                    raw = bytearray(cobs_decode(part))
+            if raw is None or len(raw) < dp.HEADER.size + 6 or raw[1] != T.DATA:
+                out += part + b"\x00"
+                continue
+            _, _, _, first, n, _ = dp.HEADER.unpack_from(raw)
+            with self._lock:
+                drop = self._drop > 0
+                if drop:
+                    self._drop -= 1
                 else:
-                    q.append((tag + i, c))
-            if codes and tag + len(codes) - 1 > self._host_progress:
-                self._host_progress = tag + len(codes) - 1
-        elif f.type == T.HEARTBEAT:
-            if f.idx != NO_INDEX:
-                self._host_progress = max(self._host_progress, _unwrap(f.idx, self.k))
-        elif f.type == T.CMD:
-            self._command(dp.parse_cmd(f))
-        else:
-            self.stats.rx_errors += 1
-
-    def _command(self, c: dp.Command) -> None:
-        self.stats.commands += 1
-        op, res = c.opcode, Result.OK
-        if op == Opcode.IDENTIFY:
-            self._send(T.ID, self.k, 0, self.identity.pack())
-        elif op == Opcode.CONFIGURE:
-            try:
-                cfg = dp.Configure.unpack(c.args)
-            except dp.ProtocolError:
-                res = Result.BAD_ARGS
-            else:
-                if self.streaming:
-                    res = Result.BAD_STATE
-                elif not (1 <= cfg.block_samples <= self.identity.max_block
-                          and 1 <= cfg.watchdog_ms <= 10_000
-                          and cfg.output_delay_samples <= self.identity.max_output_delay
-                          and 1 <= cfg.channels <= self.identity.n_channels):
-                    res = Result.BAD_ARGS
+                    self._corrupt -= 1
+                self._undelivered.append((first, n))
+                if drop:
+                    self._py.frames_dropped += 1
+                    self._py.samples_dropped += n
                 else:
-                    self.block, self.watchdog_ms = cfg.block_samples, cfg.watchdog_ms
-                    self.requested_delay, self.channels = cfg.output_delay_samples, cfg.channels
-        elif op == Opcode.SET_LIMITS:
-            try:
-                lim = dp.Limits.unpack(c.args)
-            except dp.ProtocolError:
-                res = Result.BAD_ARGS
+                    self._py.frames_corrupted += 1
+                    self._py.samples_corrupted += n
+            if not drop:
+                raw[dp.HEADER.size + 3] ^= 0x01  # a bit of out_tag: the CRC fails
+                out += dp.wrap(bytes(raw))
+        return bytes(out)
+
+    # ------------------------------------------------------------------ the sample timer
+    def _sync_amplifier(self) -> None:
+        """The board's pins to the simulated amplifier: HV-enable line, DAC code."""
+        b = self.core.board
+        hv = bool(b.hv_on)
+        amp = self.rig.amplifier
+        if hv != self._hv:
+            self._hv = hv
+            if hv:
+                amp.enable()
             else:
-                if lim.dac_max_code > self.identity.dac_abs_max_code:
-                    res = Result.ABOVE_LIMIT
-                elif lim.dac_max_code < self.zero_code:
-                    res = Result.BAD_ARGS
-                else:
-                    self.limit_code = lim.dac_max_code
-                    if self.dac_code > lim.dac_max_code:
-                        self._set_dac(lim.dac_max_code)
-        elif op == Opcode.ARM:
-            if self.limit_code is None:
-                res = Result.BAD_STATE
-            else:
-                self.tripped = False
-                if not self.armed:
-                    self.armed = True
-                    self.rig.amplifier.enable()
-        elif op == Opcode.DISARM:
-            self._disarm()
-        elif op == Opcode.START:
-            if not self.streaming:
-                self._start_stream()
-        elif op == Opcode.STOP:
-            self.streaming = False
-            self._pend.clear()
-        elif op == Opcode.GET_STATUS:
-            self._send_status()
-        else:
-            res = Result.UNKNOWN_OPCODE
-        self._send(T.ACK, self.k, 0, dp.ack_payload(c.req_id, op, res))
-        if op in (Opcode.ARM, Opcode.DISARM) and res == Result.OK:
-            self._send_status()
+                amp.disable()
+        code = b.dac_code
+        if code != self._dac:
+            self._dac = code
+            lo, hi = self.dac_range
+            amp.write_voltage(self.gain * dp.code_to_volts(code, lo, hi))
 
-    def _start_stream(self) -> None:
-        now = time.monotonic()
-        if not self.lockstep and self._rt_t0:
-            self.k += int((now - self._rt_last) / self.period_s)  # the counter ran meanwhile
-        self.streaming = True
-        self._stream_first = self.k
-        self._host_progress = self.k - 1
-        self._undelivered.clear()
-        self._outq.clear()
-        self._echo = False
-        self._pend.clear()
-        self._rt_t0, self._rt_k0, self._rt_last = now, self.k, now
-        self._blocked_since = None
-
-    # ------------------------------------------------------------------ the firmware tick
-    @property
-    def effective_delay(self) -> int:
-        return max(self.delay_samples, self.requested_delay)
-
-    def _gate_open(self) -> bool:
-        need = self.k - 1 - self.effective_delay
-        if need < self._stream_first or need <= self._host_progress:
-            return True
-        return any(a <= need <= b for a, b in self._undelivered)
-
-    def _set_dac(self, code: int) -> None:
-        self.dac_code = code
-        lo, hi = self.dac_range
-        self.rig.amplifier.write_voltage(self.gain * dp.code_to_volts(code, lo, hi))
-
-    def _disarm(self) -> None:
-        self.armed = False
-        self.rig.amplifier.disable()
-        self.dac_code = self.zero_code
-
-    def _apply_slot(self, s: int) -> None:
-        """Put on the DAC, for [s, s+1), the newest output due by slot s."""
-        d = self.effective_delay
-        q = self._outq
-        cand = None
-        while q and q[0][0] + d <= s:
-            item = q.popleft()
-            if cand is not None:
-                self.stats.late_outputs += 1  # superseded without being applied
-                self._late_flag = True
-            cand = item
-        if cand is None:
-            return
-        tag, code = cand
-        if tag + d < s:
-            self.stats.late_outputs += 1
-            self._late_flag = True
-        limit = self.limit_code if self.limit_code is not None else self.zero_code
-        if code > limit:
-            code = limit
-            self.stats.clamped_outputs += 1
-            self._clamp_flag = True
-        elif code < self.zero_code:
-            code = self.zero_code
-        if self.armed:
-            self._set_dac(code)
-        self.applied_tag, self.applied_slot, self._echo = tag, s, True
-        self.stats.outputs_applied += 1
-        self.applied_log.append((tag, s, self.dac_code))
-
-    def _tick(self) -> None:
-        j = self.k
-        if j > self._stream_first:
-            self._apply_slot(j - 1)
+    def _sample(self) -> bool:
+        """The plant advances under the DAC of [k-1, k); sample k to the core's ISR."""
         rig = self.rig
         rig.clock.wait()
         lo, hi = self.adc_range
@@ -511,154 +648,84 @@ class DaqEmulator:
                     c0 = self._saturate_code
         mlo, mhi = self.mon_range
         c1 = dp.volts_to_code(rig.applied_voltage_V * self.mon_ratio, mlo, mhi)
-        if not self._pend:
-            self._pend_first = j
-        if self.channels > 1:
-            self._pend += (c0, c1)
-        else:
-            self._pend.append(c0)
-        if c0 in (CODE_MAX, CODE_MIN):
-            self._pend_sat = True
-        self.k = j + 1
-        self.stats.samples += 1
+        self.k += 1
+        return bool(self.core.lib.host_sample(self.core.h, c0, c1))
 
-    def _state_flags(self) -> int:
-        f = Flag.NONE
-        if self.armed:
-            f |= Flag.ARMED
-        if self.streaming:
-            f |= Flag.STREAMING
-        if self.tripped:
-            f |= Flag.WATCHDOG_TRIPPED
-        if self.limit_code is not None:
-            f |= Flag.LIMITS_SET
-        return int(f)
+    def _output(self) -> None:
+        """The core's ISR chooses the DAC code for [k-1, k); the board writes it."""
+        self.core.lib.host_output(self.core.h)
+        self._sync_amplifier()
 
-    def _send(self, ftype: int, idx: int, n: int, payload: bytes, flags: int | None = None
-              ) -> None:
-        seq = self._tx_seq
-        self._tx_seq = (seq + 1) & 0xFFFF
-        f = self._state_flags() if flags is None else flags
-        self._tx += dp.encode_frame(ftype, seq, idx, n, f, payload)
+    def _run_due_ticks(self, now: float) -> None:
+        """Real time: every tick whose time has come, the core's clock at the tick's time,
+        its main loop after each finished block."""
+        core, p, t0 = self.core, self.period_s, self._t0
+        last = int((now - t0) / p)
+        while self.k <= last:
+            core.set_time(t0 + self.k * p)
+            block = self._sample()
+            self._output()
+            if block:
+                core.poll()
+                self._sync_amplifier()
 
-    def _send_status(self) -> None:
-        st = self.stats
-        body = dp.Status(st.watchdog_trips, st.rx_frames, st.rx_errors, st.late_outputs,
-                         st.clamped_outputs, st.tx_overruns, self.dac_code,
-                         self.limit_code if self.limit_code is not None else self.zero_code,
-                         self.watchdog_ms, self.effective_delay)
-        self._send(T.STATUS, self.k, 0, body.pack())
-        self._next_status = time.monotonic() + STATUS_PERIOD_S
+    def _may_tick(self) -> bool:
+        """Lockstep: has the host answered what the next output needs (or was it lost)?"""
+        if not self._output_due:
+            return True
+        ok, need = self.core.answered()
+        return ok or any((need - a) & _MASK32 < n for a, n in self._undelivered)
 
-    def _emit_data(self) -> None:
-        codes, first = self._pend, self._pend_first
-        n = len(codes) // self.channels
-        self._pend = []
-        flags = self._state_flags()
-        if self._echo:
-            flags |= Flag.ECHO_VALID
-        if self._late_flag:
-            flags |= Flag.OUTPUT_LATE
-        if self._clamp_flag:
-            flags |= Flag.OUTPUT_CLAMPED
-        if self._pend_sat:
-            flags |= Flag.ADC_SATURATED
-        if self._overrun_flag:
-            flags |= Flag.TX_OVERRUN
-        seq = self._tx_seq
-        self._tx_seq = (seq + 1) & 0xFFFF
-        payload = dp.data_payload(self.channels, self.applied_tag if self._echo else 0,
-                                  self.applied_slot if self._echo else 0, self.dac_code, codes)
-        raw = bytearray(dp.build_raw(T.DATA, seq, first, n, flags, payload))
-        with self._lock:
-            drop = self._drop > 0
-            corrupt = not drop and self._corrupt > 0
-            if drop:
-                self._drop -= 1
-            elif corrupt:
-                self._corrupt -= 1
-        if drop or corrupt:
-            self._undelivered.append((first, first + n - 1))
-        if drop:
-            self.stats.frames_dropped += 1
-            self.stats.samples_dropped += n
-            return
-        if corrupt:
-            raw[dp.HEADER.size + 3] ^= 0x01  # a bit of out_tag: CRC fails, nothing else
-            self.stats.frames_corrupted += 1
-            self.stats.samples_corrupted += n
-        if len(self._tx) > TX_LIMIT:
-            self.stats.tx_overruns += 1
-            self._overrun_flag = True
-            return
-        self._late_flag = self._clamp_flag = self._pend_sat = self._overrun_flag = False
-        self._tx += dp.wrap(bytes(raw))
-        self.stats.data_frames += 1
+    def _run_lockstep(self, now: float) -> None:
+        core = self.core
+        for _ in range(4 * max(1, core.snapshot().block_samples)):
+            if not core.flags() & _STREAMING:
+                self._output_due = False
+                break
+            if self._output_due:
+                if not self._may_tick():
+                    if self._blocked_since is None:
+                        self._blocked_since = now
+                    if now - self._blocked_since < self.lockstep_timeout_s:
+                        core.lib.host_flush_block(core.h)  # let the host see the sample
+                        break
+                    with self._lock:
+                        self._py.lockstep_timeouts += 1
+                self._blocked_since = None
+                self._output()
+                self._output_due = False
+            if self._sample():
+                core.poll()
+                self._sync_amplifier()
+            self._output_due = True
+        core.poll()
+        self._sync_amplifier()
 
+    # ------------------------------------------------------------------ board events
     def _service(self, now: float) -> None:
         with self._lock:
             disconnect, self._disconnect_req = self._disconnect_req, None
             trip, self._trip_req = self._trip_req, False
-            garbage, self._garbage = bytes(self._garbage), bytearray()
         if disconnect is not None:
             self._do_disconnect(now, disconnect)
-        if self._master is None:
-            if self._reopen_at is not None and now >= self._reopen_at:
-                self._reopen_at = None
-                self._open_pty()
-                self._last_rx = now
-            return
-        if garbage:
-            self._tx += garbage
-        if self.streaming:
-            self._generate(now)
-        if trip or (self.armed and now - self._last_rx > self.watchdog_ms * 1e-3):
-            self._trip()
-        if not self.streaming and now >= self._next_heartbeat:
-            self._send(T.HEARTBEAT, self.k, 0, b"")
-            self._next_heartbeat = now + HEARTBEAT_PERIOD_S
-        if now >= self._next_status and self.streaming:
-            self._send_status()
-
-    def _trip(self) -> None:
-        self._disarm()
-        self.tripped = True
-        self.trip_sample = self.k
-        self.stats.watchdog_trips += 1
-        self._send_status()
-
-    def _generate(self, now: float) -> None:
-        stalled = self._stalled(now)
-        if self.lockstep:
-            if stalled:
-                return
-            for _ in range(4 * self.block):
-                if not self._gate_open():
-                    if self._blocked_since is None:
-                        self._blocked_since = now
-                    if now - self._blocked_since < self.lockstep_timeout_s:
-                        break
-                    self.stats.lockstep_timeouts += 1
-                self._blocked_since = None
-                self._tick()
-                if len(self._pend) >= self.block * self.channels:
-                    self._emit_data()
-            if self._pend and not self._gate_open():
-                self._emit_data()
-            return
-        due = self._rt_k0 + int((now - self._rt_t0) / self.period_s)
-        self._rt_last = now
-        while self.k < due:
-            self._tick()
-            if len(self._pend) >= self.block * self.channels:
-                self._emit_data()
+        if self._master is None and self._reopen_at is not None and now >= self._reopen_at:
+            self._reopen_at = None
+            self.core.lib.host_link_clear(self.core.h)
+            self._open_pty()
+        if trip:
+            self.core.lib.host_watchdog_trip(self.core.h)
+            self._sync_amplifier()
 
     def _do_disconnect(self, now: float, reconnect_after_s: float) -> None:
-        self.stats.disconnects += 1
-        self._disarm()  # the cable is gone: HV off at once
-        self.streaming = False
-        self._pend.clear()
+        with self._lock:
+            self._py.disconnects += 1
+        core = self.core
+        core.lib.host_link_down(core.h)  # the cable is gone: HV off at once, no stream
+        self._sync_amplifier()
+        self._output_due = False
         self._close_pty()
+        core.lib.host_link_clear(core.h)
+        self._wire.clear()
         self._reopen_at = now + reconnect_after_s if reconnect_after_s >= 0.0 else None
 
 
@@ -668,7 +735,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(
         prog="gripperd emulate",
-        description="emulate the bench DAQ on a pty (docs/daq-protocol.md)")
+        description="emulate the bench DAQ on a pty (docs/daq-protocol.md): the DAQ firmware "
+                    "(firmware/, host build) behind the simulated rig")
     ap.add_argument("--config", type=Path, default=CONFIG_DIR / "rig.toml")
     ap.add_argument("--link", type=Path, default=None,
                     help="keep this symlink pointing at the pty (e.g. /tmp/gripperd-daq)")
@@ -683,8 +751,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"gripperd emulate: error: {'; '.join(str(exc).splitlines())}", file=sys.stderr)
         return 2
-    emu = DaqEmulator(cfg, delay_samples=args.delay, lockstep=args.lockstep, link=args.link,
-                      seed=args.seed, noise_profile=args.noise)
+    try:
+        emu = DaqEmulator(cfg, delay_samples=args.delay, lockstep=args.lockstep,
+                          link=args.link, seed=args.seed, noise_profile=args.noise)
+    except RuntimeError as exc:  # the firmware's host library could not be built
+        print(f"gripperd emulate: error: {exc}", file=sys.stderr)
+        return 1
     done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: done.set())
@@ -703,4 +775,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-

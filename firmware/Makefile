@@ -1,0 +1,61 @@
+# The DAQ firmware core (docs/firmware.md).  A C compiler is required (gcc or clang).
+#   make -C firmware host      the host build for the emulator: build/host/libdaqfw.so
+#   make -C firmware check     C unit tests, the same under ASan+UBSan, the decoder fuzz run
+#   make -C firmware teensy41  the cross-build for the Teensy 4.1 (arm-none-eabi-gcc)
+#   make -C firmware isr-cost  instructions of the sample ISR on the host build (valgrind)
+CC      ?= cc
+BUILD   := build
+CSTD    := -std=c11 -Wall -Wextra -Werror -pedantic
+INC     := -Iinclude
+CORE    := src/proto.c src/daq.c
+HDRS    := $(wildcard include/daqfw/*.h)
+HOST    := port/host/board_host.c
+FUZZ_FRAMES ?= 1000000
+FUZZ_SEED   ?= 20240601
+
+.PHONY: host check unit unit-san fuzz teensy41 isr-cost clean
+
+host: $(BUILD)/host/libdaqfw.so
+
+# written under a temporary name and renamed: a process loading it never sees half a file
+$(BUILD)/host/libdaqfw.so: $(CORE) $(HOST) $(HDRS) Makefile
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(INC) -O2 -fPIC -shared -o $@.tmp.$$$$ $(CORE) $(HOST) && mv -f $@.tmp.$$$$ $@
+
+$(BUILD)/test/test_core: tests/test_core.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(INC) -Itests -O1 -g -o $@ tests/test_core.c tests/fake_board.c $(CORE)
+
+$(BUILD)/san/test_core: tests/test_core.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(INC) -Itests -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
+	  -fno-omit-frame-pointer -o $@ tests/test_core.c tests/fake_board.c $(CORE)
+
+$(BUILD)/san/fuzz_decoder: tests/fuzz_decoder.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(INC) -Itests -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
+	  -fno-omit-frame-pointer -o $@ tests/fuzz_decoder.c tests/fake_board.c $(CORE)
+
+unit: $(BUILD)/test/test_core
+	$(BUILD)/test/test_core
+
+unit-san: $(BUILD)/san/test_core
+	$(BUILD)/san/test_core
+
+fuzz: $(BUILD)/san/fuzz_decoder
+	$(BUILD)/san/fuzz_decoder $(FUZZ_FRAMES) $(FUZZ_SEED)
+
+check: unit unit-san fuzz
+
+# ------------------------------------------------------------------ ISR cost on the host build
+$(BUILD)/bench/isr_cost: tests/isr_cost.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) $(INC) -Itests -O2 -g -o $@ tests/isr_cost.c tests/fake_board.c $(CORE)
+
+isr-cost: $(BUILD)/bench/isr_cost
+	valgrind --tool=callgrind --callgrind-out-file=$(BUILD)/bench/callgrind.out \
+	  --toggle-collect=daq_isr $(BUILD)/bench/isr_cost > /dev/null 2> $(BUILD)/bench/valgrind.log
+	$(BUILD)/bench/isr_cost --report $(BUILD)/bench/callgrind.out
+
+clean:
+	rm -rf $(BUILD)
