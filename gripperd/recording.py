@@ -1,19 +1,29 @@
 """Telemetry recordings in HDF5: the writer behind `gripperctl record`, the reader behind `plot`.
 
-One file holds one recording:
+One file holds one recording (format version 2), laid out so that xarray, pandas, MATLAB and
+plain h5py read it without knowing gripperd:
 
-- dataset ``samples``: every field of every sample received, the telemetry dtype
-  (``telemetry.block_dtype``, little-endian float64, SI units), chunked and resizable.  Rows are
-  written a chunk at a time and the file is flushed after each chunk, so an interruption or a
-  crash loses at most the chunk being filled and leaves a readable file.
-- dataset ``gaps``: int64 rows ``(first_missing_seq, count)``, one per run of lost samples.
+- one 1-D dataset per telemetry column (``seq``, ``t_s``, ``state``, ``vout_V``,
+  ``force_meas_N``, ... ``x0``...), each with ``units`` (``s``, ``V``, ``N``, ``1``) and
+  ``long_name`` attributes; ``t_s`` is an HDF5 dimension scale attached to every other column,
+  so ``xr.open_dataset(f, engine="h5netcdf")`` gives named variables on a ``t_s`` coordinate.
+  ``seq`` is int64, ``state`` an HDF5 enum (IDLE 0 ... FAULT 6, uint8; also ``flag_values`` and
+  ``flag_meanings`` attributes), the others little-endian float64 in SI units.  All are chunked
+  and resizable; rows are written a chunk at a time and the file is flushed after each chunk, so
+  an interruption or a crash loses at most the chunk being filled and leaves a readable file.
+- group ``gaps``: datasets ``first_missing_seq`` (its dimension scale) and ``count`` (int64),
+  one entry per run of lost samples.
 - attributes: ``config_toml`` (the daemon's configuration text), ``config_json`` (the validated
   configuration), ``gains_json`` (the design: gains and matrices), ``software_version``,
-  ``daemon_started_at``, ``record_started_at`` (ISO 8601, UTC), ``sample_rate_Hz``,
-  ``columns_json`` (column name -> description and unit), ``lost_samples``, ``complete`` (true
-  once the requested duration was covered), plus ``format``, ``format_version``, ``n_states``,
+  ``daemon_started_at``, ``record_started_at`` and ``time_coverage_start`` (ISO 8601, UTC),
+  ``sample_rate_Hz``, ``columns_json`` (column name -> description and unit), ``column_names``
+  (the columns in telemetry order, space-separated), ``lost_samples``, ``complete`` (1 once the
+  requested duration was covered, else 0), plus ``format``, ``format_version``, ``n_states``,
   ``seconds_requested``, ``samples_expected``, ``samples_written``, ``gap_count``,
   ``first_seq``, ``telemetry_endpoint``, ``rig``.
+
+Files of format version 1 (one compound dataset ``samples``, a ``(k, 2)`` dataset ``gaps``)
+are still read by ``read``, ``read_gaps`` and ``gripperctl plot``/``export``.
 
 A recording of S seconds covers the ``round(S * rate)`` ticks that start with the first sample
 received: ``samples`` holds those that arrived, ``gaps`` the ones that did not, so
@@ -39,9 +49,15 @@ from gripperd.client import SequenceTracker
 from gripperd.config import Config, merge_tables
 
 FORMAT = "gripperd-recording"
-FORMAT_VERSION = 1
-SAMPLES = "samples"
-GAPS = "gaps"
+FORMAT_VERSION = 2
+SAMPLES = "samples"  # format 1: the one compound dataset
+GAPS = "gaps"  # format 2: a group (first_missing_seq, count); format 1: a (k, 2) dataset
+TIME = "t_s"  # the dimension scale every column is attached to
+GAP_FIRST, GAP_COUNT = "first_missing_seq", "count"
+STATE_NAMES = ("IDLE", "TARE", "APPROACH", "GRIP", "RELEASE", "ESTOP", "FAULT")
+"""Supervisor state codes (``supervisor.State``; a test keeps them equal)."""
+STATE_DTYPE = h5py.enum_dtype({n: i for i, n in enumerate(STATE_NAMES)}, basetype="u1")
+COLUMN_DTYPES: dict[str, Any] = {"seq": "<i8", "state": STATE_DTYPE}
 CHUNK_S = 0.1  # rows per chunk (and per flush): this much time at the sample rate
 TOML_SEPARATOR = "# ---- "  # config.load_config joins an 'extends' chain with these lines
 DESIGN_KEYS = ("Kc", "Lc", "kalman_gain", "A", "B", "C", "model_source")
@@ -59,12 +75,16 @@ class SequenceError(RecordingError):
 # ----------------------------------------------------------------------------- header
 
 
+def column_unit(name: str) -> str:
+    """The unit of a telemetry column from its name's suffix (``1``: a number without unit)."""
+    return next((u for suffix, u in _UNITS.items() if name.endswith(suffix)), "1")
+
+
 def column_descriptions(n_states: int) -> dict[str, str]:
     """Column name -> description with its unit (``[1]``: a number without unit)."""
     out: dict[str, str] = {}
     for name, text in telemetry.BASE_FIELDS:
-        unit = next((u for suffix, u in _UNITS.items() if name.endswith(suffix)), "1")
-        out[name] = f"{text} [{unit}]"
+        out[name] = f"{text} [{column_unit(name)}]"
     for i in range(n_states):
         out[f"x{i}"] = (f"Kalman state estimate x_hat[{i}], coordinates of the design model "
                         "(nan outside GRIP) [model units]")
@@ -165,17 +185,29 @@ class RecordingWriter:
         self.n_gaps = 0
         self._pending: list[np.ndarray] = []
         self._pending_rows = 0
+        names = self.dtype.names or ()
+        if TIME not in names:
+            raise RecordingError(f"a recording needs a '{TIME}' column, not only {names}")
         self._file: h5py.File | None = h5py.File(self.path, "w")
         f = self._file
         try:
-            self._samples = f.create_dataset(SAMPLES, shape=(0,), maxshape=(None,),
-                                             dtype=self.dtype, chunks=(self.chunk_rows,))
-            self._gaps = f.create_dataset(GAPS, shape=(0, 2), maxshape=(None, 2),
-                                          dtype="<i8", chunks=(256, 2))
-            self._gaps.attrs["columns"] = "first_missing_seq, count"
+            self._columns = _create_columns(f, names, self.chunk_rows)
+            gaps = f.create_group(GAPS)
+            self._gap_first = _series(gaps, GAP_FIRST, "<i8", 256)
+            self._gap_first.make_scale(GAP_FIRST)
+            self._gap_first.attrs["long_name"] = "first sequence number of a run of lost samples"
+            self._gap_count = _series(gaps, GAP_COUNT, "<i8", 256)
+            self._gap_count.dims[0].attach_scale(self._gap_first)
+            self._gap_count.attrs["long_name"] = "number of samples lost in the run"
             for key, value in attrs.items():
                 f.attrs[key] = value
-            f.attrs["complete"] = False
+            f.attrs["format"] = FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["column_names"] = " ".join(names)
+            started = attrs.get("record_started_at")
+            if isinstance(started, str) and started:
+                f.attrs["time_coverage_start"] = started
+            f.attrs["complete"] = np.int8(0)
             self._sync()
         except BaseException:
             f.close()
@@ -203,9 +235,10 @@ class RecordingWriter:
 
     def add_gap(self, first_missing_seq: int, count: int) -> None:
         """Record a run of ``count`` lost samples (on disk with the next flush)."""
-        n = self._gaps.shape[0]
-        self._gaps.resize(n + 1, axis=0)
-        self._gaps[n] = (first_missing_seq, count)
+        n = self._gap_first.shape[0]
+        for ds, value in ((self._gap_first, first_missing_seq), (self._gap_count, count)):
+            ds.resize(n + 1, axis=0)
+            ds[n] = value
         self.n_gaps += 1
         self.lost += int(count)
 
@@ -225,7 +258,7 @@ class RecordingWriter:
             return
         try:
             self._write(self._pending_rows)
-            self._file.attrs["complete"] = bool(complete)
+            self._file.attrs["complete"] = np.int8(bool(complete))
             self._sync()
         finally:
             self._file.close()
@@ -235,8 +268,10 @@ class RecordingWriter:
         if n <= 0:
             return
         data = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
-        self._samples.resize(self.written + n, axis=0)
-        self._samples[self.written:self.written + n] = data[:n]
+        end = self.written + n
+        for name, ds in self._columns.items():
+            ds.resize(end, axis=0)
+            ds[self.written:end] = data[name][:n].astype(ds.dtype)
         self.written += n
         rest = data[n:]
         self._pending = [rest] if rest.size else []
@@ -255,6 +290,35 @@ class RecordingWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close(complete=False)
+
+
+def _series(group: h5py.Group, name: str, dtype: Any, chunk_rows: int) -> h5py.Dataset:
+    return group.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
+                                chunks=(chunk_rows,))
+
+
+def _create_columns(f: h5py.File, names: tuple[str, ...], chunk_rows: int
+                    ) -> dict[str, h5py.Dataset]:
+    """One dataset per column, ``t_s`` first (the dimension scale the others attach to)."""
+    descriptions = dict(telemetry.BASE_FIELDS)
+    time = _series(f, TIME, "<f8", chunk_rows)
+    time.make_scale(TIME)
+    columns = {TIME: time}
+    for name in names:
+        ds = columns.get(name) or _series(f, name, COLUMN_DTYPES.get(name, "<f8"), chunk_rows)
+        if name != TIME:
+            ds.dims[0].attach_scale(time)
+        columns[name] = ds
+        ds.attrs["units"] = column_unit(name)
+        if name in descriptions:
+            ds.attrs["long_name"] = descriptions[name]
+        elif name.startswith("x") and name[1:].isdigit():
+            ds.attrs["long_name"] = (f"Kalman state estimate x_hat[{name[1:]}], coordinates of "
+                                     "the design model (nan outside GRIP)")
+    if "state" in columns:
+        columns["state"].attrs["flag_values"] = np.arange(len(STATE_NAMES), dtype=np.uint8)
+        columns["state"].attrs["flag_meanings"] = " ".join(STATE_NAMES)
+    return {name: columns[name] for name in names}
 
 
 def find_gaps(expected: int | None, seq: np.ndarray) -> list[tuple[int, int]]:
@@ -371,21 +435,61 @@ def _open(path: str | Path) -> h5py.File:
         raise RecordingError(f"{path}: not a readable HDF5 recording ({exc})") from None
 
 
+def _attrs(f: h5py.File) -> dict[str, Any]:
+    attrs = {key: _python(value) for key, value in f.attrs.items()}
+    if "complete" in attrs:  # format 1 stored a boolean, format 2 an int8 (netCDF has none)
+        attrs["complete"] = bool(attrs["complete"])
+    return attrs
+
+
+def column_names(f: h5py.File) -> list[str]:
+    """The columns of a format-2 file, in telemetry order."""
+    names = _python(f.attrs.get("column_names"))
+    if isinstance(names, str) and names:
+        return names.split()
+    # a file without the attribute: every 1-D dataset on the time axis, seq and t_s first
+    found = [k for k, v in f.items() if isinstance(v, h5py.Dataset) and v.ndim == 1]
+    order = list(telemetry.field_names(0))
+    return sorted(found, key=lambda k: (order.index(k) if k in order else len(order), k))
+
+
+def is_legacy(f: h5py.File) -> bool:
+    """A format-1 file: one compound dataset ``samples``."""
+    return SAMPLES in f and isinstance(f[SAMPLES], h5py.Dataset) and \
+        f[SAMPLES].dtype.names is not None
+
+
+def _samples(f: h5py.File, path: str | Path) -> np.ndarray:
+    if is_legacy(f):
+        return f[SAMPLES][...]
+    names = column_names(f)
+    if TIME not in f or not names or any(n not in f for n in names):
+        raise RecordingError(f"{path}: no '{TIME}' column dataset (and no '{SAMPLES}'): not a "
+                             "gripperd recording")
+    n = min(f[name].shape[0] for name in names)  # a crash mid-chunk: the rows all columns have
+    out = np.empty(n, dtype=np.dtype([(name, "<f8") for name in names]))
+    for name in names:
+        out[name] = f[name][:n]
+    return out
+
+
 def read(path: str | Path) -> tuple[np.ndarray, dict[str, Any]]:
-    """The samples (structured array, telemetry dtype, SI units) and the file's attributes
-    (Python values; the ``*_json`` ones still JSON text)."""
+    """The samples (structured array, telemetry dtype: float64 columns, SI units) and the
+    file's attributes (Python values; the ``*_json`` ones still JSON text).  Reads both format
+    versions."""
     with _open(path) as f:
-        if SAMPLES not in f:
-            raise RecordingError(f"{path}: no '{SAMPLES}' dataset: not a gripperd recording")
-        samples = f[SAMPLES][...]
-        attrs = {key: _python(value) for key, value in f.attrs.items()}
-    return samples, attrs
+        return _samples(f, path), _attrs(f)
 
 
 def read_gaps(path: str | Path) -> np.ndarray:
     """The gap records, int64 rows ``(first_missing_seq, count)``."""
     with _open(path) as f:
-        return f[GAPS][...] if GAPS in f else np.zeros((0, 2), dtype=np.int64)
+        g = f.get(GAPS)
+        if isinstance(g, h5py.Group) and GAP_FIRST in g and GAP_COUNT in g:
+            return np.stack([g[GAP_FIRST][...], g[GAP_COUNT][...]], axis=1).astype(np.int64)
+        if isinstance(g, h5py.Dataset):  # format 1
+            return g[...].astype(np.int64).reshape(-1, 2)
+        return np.zeros((0, 2), dtype=np.int64)
 
 
 def config_from_attrs(attrs: dict[str, Any]) -> Config:
@@ -410,7 +514,7 @@ def load_config(path: str | Path) -> Config:
 def read_attrs(path: str | Path) -> dict[str, Any]:
     """Only the attributes (no samples)."""
     with _open(path) as f:
-        return {key: _python(value) for key, value in f.attrs.items()}
+        return _attrs(f)
 
 
 def merged_toml(text: str) -> dict[str, Any]:

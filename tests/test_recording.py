@@ -154,11 +154,10 @@ def test_record_then_plot_round_trip(sim: tuple[Config, np.ndarray, dict[str, An
 
     # plain h5py: every field of every sample, SI units, and the attributes
     with h5py.File(h5, "r") as f:
-        data = f["samples"][...]
-        assert data.dtype == samples.dtype
-        assert_same(data, samples[:N])
-        assert f["gaps"].shape == (0, 2)
-        assert f["samples"].chunks is not None and f["samples"].maxshape == (None,)
+        for name in samples.dtype.names:  # one dataset per column, on the t_s scale
+            np.testing.assert_array_equal(f[name][...], samples[name][:N].astype(f[name].dtype))
+            assert f[name].chunks is not None and f[name].maxshape == (None,)
+        assert f["gaps/count"].shape == (0,)
         a = dict(f.attrs)
     assert bool(a["complete"]) is True
     assert int(a["lost_samples"]) == 0
@@ -214,12 +213,13 @@ def test_forced_gap_exits_5_unless_allowed(sim: tuple[Config, np.ndarray, dict[s
     assert err.count("\n") == 1
     assert err.startswith("gripperctl: error: lost 400 samples in 2 gaps")
     assert "lost 400" in out
+    np.testing.assert_array_equal(recording.read_gaps(h5), [[2000, 200], [6000, 200]])
     with h5py.File(h5, "r") as f:
-        np.testing.assert_array_equal(f["gaps"][...], [[2000, 200], [6000, 200]])
-        assert f["samples"].shape == (N - 400,)
+        np.testing.assert_array_equal(f["gaps/first_missing_seq"][...], [2000, 6000])
+        assert f["seq"].shape == (N - 400,)
         assert int(f.attrs["lost_samples"]) == 400
         assert bool(f.attrs["complete"]) is True  # the whole span was covered
-        seq = f["samples"]["seq"]
+        seq = f["seq"][...]
     assert not np.any((seq >= 2000) & (seq < 2200)) and seq[-1] == N - 1
 
     fake, pub = rig(blocks_of(samples), drop=(10, 30))
