@@ -76,6 +76,9 @@ class SensingParams(_Frozen):
     damping_N_s_per_m: Positive
     measured_tip_stiffness_N_per_m: Positive
     sensitivity_N_per_V: Positive
+    # where S_n comes from: "calibrated <date>: ..." once `gripperctl calibrate` has measured
+    # it on this gripper (docs/calibration.md); anything else is named by sensor_warnings
+    sensitivity_source: str = ""
 
 
 class BallParams(_Frozen):
@@ -395,3 +398,41 @@ def load_config(path: str | Path | None = None) -> Config:
             where = ".".join(str(p) for p in err["loc"]) or "(top level)"
             lines.append(f"{path}: field '{where}': {err['msg']}")
         raise ConfigError("\n".join(lines)) from None
+
+
+CALIBRATED = "calibrated"
+"""A sensor value's ``source`` that starts with this word was measured on this gripper (what
+``gripperctl calibrate`` writes); any other source is a placeholder or someone else's number."""
+
+
+def _calibrated(source: str) -> bool:
+    return source.strip().lower().startswith(CALIBRATED)
+
+
+def sensor_warnings(cfg: Config) -> list[str]:
+    """The sensor values still placeholders or not calibrated for this gripper, one line each
+    naming the field (the daemon logs them at start and lists them in its status).
+
+    Checked where a real sensor stands behind the numbers: a rig with ``[hardware]``, or the
+    simulated truth plant (whose sensitivity is not the configured one); the design-model plant's
+    sensor is the configuration itself."""
+    if cfg.hardware is None and cfg.sim.plant != "truth":
+        return []
+    s = cfg.sensing
+    fields = ["sensing.sensitivity_N_per_V"] if not _calibrated(s.sensitivity_source) else []
+    sources = [s.sensitivity_source] if fields else []
+    out: list[str] = []
+    if cfg.hardware is not None:
+        ms = cfg.hardware.ms3110
+        if "placeholder" in ms.config.source.lower():
+            out.append(f"hardware.ms3110.config is a placeholder (source {ms.config.source!r}): "
+                       "record how the bench's MS3110 was programmed")
+        if not _calibrated(ms.calibration.source):
+            fields.append("hardware.ms3110.calibration.sensitivity_N_per_V")
+            sources.append(ms.calibration.source)
+    if fields:
+        said = "; ".join(repr(x) if x else "none given" for x in dict.fromkeys(sources))
+        out.insert(0, f"{' and '.join(fields)} = {s.sensitivity_N_per_V:g} N/V is not "
+                   f"calibrated for this gripper (source: {said}): every force is off by its "
+                   "error; run `gripperctl calibrate` (docs/calibration.md)")
+    return out
