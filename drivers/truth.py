@@ -53,7 +53,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from drivers.sim import (
+from drivers.simhal import (
     FREE_TABLE_SEGMENTS,
     MAX_OMEGA_DT,
     MIN_SUBSTEPS,
@@ -66,7 +66,7 @@ from drivers.sim import (
     SimClock,
     SimInterferometer,
     SimReadout,
-    SimRig,
+    SimulatedBench,
     _slope_table,
 )
 from gripperd.config import ActuatorParams, Config
@@ -223,9 +223,9 @@ class FlickerNoise:
         return out
 
 
-class TruthRig(SimRig):
-    """The simulated bench with the truth plant (``SimRig(cfg)`` returns one when
-    ``cfg.sim.plant == "truth"``): same HAL objects, another plant."""
+class TruthRig(SimulatedBench):
+    """The simulated bench with the truth plant (``drivers.sim.SimRig(cfg)`` returns one when
+    ``cfg.sim.plant == "truth"``): the same HAL objects, another plant."""
 
     def __init__(self, cfg: Config, *, seed: int | None = None,
                  noise_profile: str | None = None, ball_present: bool = True,

@@ -161,6 +161,9 @@ class DesignParams(_Frozen):
     sensor_filter_poles: Literal[1, 2] = 2
     sensor_filter_q: Positive = 0.7071  # 2 poles: quality factor (0.7071 = Butterworth)
     amplifier_bandwidth_Hz: NonNegative = 0.0
+    # the Kalman gains are computed for this many times the input-noise variance (a robustness
+    # margin against the plant's modes differing from the model's; 1: the paper's covariances)
+    process_noise_factor: Annotated[float, Field(ge=1.0, le=1e3)] = 1.0
 
 
 class LimitParams(_Frozen):
@@ -229,8 +232,8 @@ class TruthParams(_Frozen):
     mains_Hz: Positive = 50.0
     measurement_mains_V: tuple[NonNegative, ...] = (4e-4, 2e-4, 1.3e-4)
     input_mains_V: tuple[NonNegative, ...] = (5e-3, 2.5e-3, 1.7e-3)
-    measurement_flicker_corner_Hz: NonNegative = 10.0
-    input_flicker_corner_Hz: NonNegative = 10.0
+    measurement_flicker_corner_Hz: NonNegative = 1.0
+    input_flicker_corner_Hz: NonNegative = 1.0
 
 
 class MonteCarloParams(_Frozen):
@@ -300,10 +303,36 @@ class ApiParams(_Frozen):
     max_commands_per_poll: Annotated[int, Field(ge=1, le=100)] = 4
     telemetry_hwm: Annotated[int, Field(ge=10)] = 2000
     ipc_mode: Annotated[int, Field(ge=0, le=0o777)] = 0o660
+    # what clients may cost the loop (docs/protocol.md, "Limits"): the time the loop spends on
+    # requests at one chunk boundary (more wait for the next, answered in order), the largest
+    # message the command socket accepts at all (ZMQ_MAXMSGSIZE: a bigger one drops its peer),
+    # each client's rate (per ROUTER identity: token bucket of client_burst requests refilled
+    # at client_rate_Hz; beyond it 'rate_limited')
+    command_budget_s: Annotated[float, Field(gt=0.0, le=0.01)] = 25e-6
+    max_message_bytes: Annotated[int, Field(ge=4096, le=1 << 20)] = 65536
+    client_rate_Hz: Annotated[float, Field(gt=0.0, le=10000.0)] = 200.0
+    client_burst: Annotated[int, Field(ge=1, le=10000)] = 50
+    # a client over its rate for command_abuse_s on end latches FAULT COMMAND_ABUSE (0 V) when
+    # command_abuse_fault is true; otherwise it is only refused and shown as an alarm
+    command_abuse_fault: bool = False
+    command_abuse_s: Annotated[float, Field(gt=0.0, le=60.0)] = 2.0
+    # `stats reset=true` wipes the loop-health record: refused unless this is true
+    allow_stats_reset: bool = False
+    # the DAQ link-health alarm: lost samples (frames lost or corrupted) above this fraction of
+    # the samples of the last second
+    link_loss_alarm: Annotated[float, Field(gt=0.0, le=1.0)] = 0.01
     # CURVE for tcp endpoints (required off loopback): the server's .key_secret file and the
     # directory of the authorised clients' public .key files (`gripperd keygen`)
     curve_secret_key_file: str | None = None
     curve_clients_dir: str | None = None
+
+    @field_validator("ipc_mode")
+    @classmethod
+    def _not_world_writable(cls, v: int) -> int:
+        if v & 0o002:
+            raise ValueError(f"ipc_mode {v:#o} lets any local user connect to the sockets: "
+                             "drop the world-write bit (e.g. 0o660)")
+        return v
 
     @field_validator("command_endpoint", "telemetry_endpoint")
     @classmethod
@@ -372,11 +401,16 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot read configuration ({exc.strerror})") from exc
+        raise ConfigError(f"{path}: cannot read configuration ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {exc.start}: "
+                          f"{exc.object[exc.start:exc.start + 1]!r})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: invalid TOML: arrays or tables nested too deeply") from None
     parent = data.pop("extends", None)
     if parent is None:
         return data, text
@@ -389,9 +423,11 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
 def load_config(path: str | Path | None = None) -> Config:
     """Load and validate a configuration file; raises ConfigError naming file and field."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    data, text = _read_toml(path)
     try:
+        data, text = _read_toml(path)
         return Config.model_validate({**data, "source_text": text})
+    except RecursionError:  # tables nested thousands deep (merged or validated recursively)
+        raise ConfigError(f"{path}: tables or arrays nested too deeply") from None
     except ValidationError as exc:
         lines = []
         for err in exc.errors():

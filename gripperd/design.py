@@ -38,6 +38,88 @@ def with_input_delay(model: StateSpace, samples: int) -> StateSpace:
     return StateSpace(A, B, C, model.dt)
 
 
+def _foh_filter(wc: float, q: float, poles: int, ts: float
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The sensor low-pass (unity DC gain) discretised for an input that is linear between
+    samples: x+ = Phi x + G0 F(k) + G1 (F(k+1) - F(k)) (van Loan's matrix exponential)."""
+    if poles == 1:
+        Af, Bf = np.array([[-wc]]), np.array([[wc]])
+    else:
+        Af, Bf = np.array([[0.0, 1.0], [-wc * wc, -wc / q]]), np.array([[0.0], [wc * wc]])
+    m = Af.shape[0]
+    big = np.zeros((m + 2, m + 2))
+    big[:m, :m], big[:m, m:m + 1], big[m, m + 1] = Af * ts, Bf * ts, 1.0
+    e = scipy.linalg.expm(big)
+    return e[:m, :m], e[:m, m:m + 1], e[:m, m + 1:m + 2]
+
+
+def augmented_plant(cfg: Config, base: StateSpace
+                    ) -> tuple[StateSpace, np.ndarray, np.ndarray, list[str]]:
+    """The design model with what the configuration knows of the chain around eq 17.
+
+    Input side: the transport delay (``design.transport_delay_samples`` states holding the
+    last inputs), then the amplifier's first-order bandwidth (``amplifier_bandwidth_Hz``: one
+    state, the plant sees its mean output over each sample).  Output side: the MS3110 low-pass
+    on the measurement (``sensor_filter_Hz``, 1 or 2 states, its input the force, linear
+    between samples).  States: [eq 17, amplifier, delay line, filter].
+
+    Returns (plant with C = the force, the process-noise column G (the input noise enters at the
+    actuator, after the amplifier), the measurement row Cm in newtons (Vout = Cm x / S_n + v),
+    a description of each addition).
+    """
+    p = cfg.design
+    A0, B0, C0 = base.A, base.B, base.C
+    n0, ts = A0.shape[0], base.dt
+    d = p.transport_delay_samples
+    amp = 1 if p.amplifier_bandwidth_Hz > 0.0 else 0
+    nf = p.sensor_filter_poles if p.sensor_filter_Hz > 0.0 else 0
+    n = n0 + amp + d + nf
+    i_amp, i_del, i_f = n0, n0 + amp, n0 + amp + d
+    A, Bu, G = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((n, 1))
+    notes = []
+    # the delayed command u_d = ed x + fd u
+    ed, fd = np.zeros((1, n)), 0.0
+    if d:
+        ed[0, i_del] = 1.0
+        for j in range(d - 1):
+            A[i_del + j, i_del + j + 1] = 1.0
+        Bu[i_del + d - 1, 0] = 1.0
+        notes.append(f"{d}-sample transport delay")
+    else:
+        fd = 1.0
+    # the amplifier's output over the sample u_p = ep x + fp u
+    ep, fp = ed, fd
+    if amp:
+        tau = 1.0 / (2.0 * math.pi * p.amplifier_bandwidth_Hz)
+        a = math.exp(-ts / tau)
+        beta = tau / ts * (1.0 - a)
+        A[i_amp] = (1.0 - a) * ed[0]
+        A[i_amp, i_amp] += a
+        Bu[i_amp, 0] = (1.0 - a) * fd
+        ep = (1.0 - beta) * ed
+        ep[0, i_amp] += beta
+        fp = (1.0 - beta) * fd
+        notes.append(f"amplifier bandwidth {p.amplifier_bandwidth_Hz:g} Hz")
+    A[:n0, :n0] = A0
+    A[:n0] += B0 @ ep
+    Bu[:n0] = B0 * fp
+    G[:n0] = B0
+    cx = np.zeros((1, n))
+    cx[:, :n0] = C0
+    Cm = cx
+    if nf:
+        Phi, G0, G1 = _foh_filter(2.0 * math.pi * p.sensor_filter_Hz, p.sensor_filter_q, nf, ts)
+        # F(k+1) = C0 (plant rows of A) x + C0 B0 fp u + C0 B0 v
+        A[i_f:] = (G0 - G1) @ cx + G1 @ (C0 @ A[:n0])
+        A[i_f:, i_f:] += Phi
+        Bu[i_f:] = G1 @ (C0 @ Bu[:n0])
+        G[i_f:] = G1 @ (C0 @ B0)
+        Cm = np.zeros((1, n))
+        Cm[0, i_f] = 1.0
+        notes.append(f"{nf}-pole sensor low-pass at {p.sensor_filter_Hz:g} Hz")
+    return StateSpace(A, Bu, cx, ts), G, Cm, notes
+
+
 def weights(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
     """(Q, R) from sup(X), sup(V).
 
@@ -117,7 +199,7 @@ class Design:
     R: np.ndarray
     Kc: np.ndarray  # (1, n)
     Lc: float
-    Cy: np.ndarray  # (1, n) volts of Vout per state unit
+    Cy: np.ndarray  # (1, n) volts of Vout per state unit (through the sensor filter if modelled)
     M: np.ndarray  # (n, 1) measurement-update gain
     kalman_source: str
     P_prior: np.ndarray
@@ -162,10 +244,12 @@ class Design:
         return float(np.sqrt(self.Rv) * self.sensitivity_N_per_V)
 
     def estimator_poles(self) -> np.ndarray:
+        """Poles of the estimator's error dynamics (predictor form)."""
         A = self.model.A
         return np.linalg.eigvals(A - A @ self.M @ self.Cy)
 
     def controller_poles(self) -> np.ndarray:
+        """Poles of the state feedback on the design model."""
         return np.linalg.eigvals(self.model.A - self.model.B @ self.Kc)
 
 
@@ -204,7 +288,9 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
     """The LQG design from a configuration: the paper's, with an optional transport delay and
     an optional disturbance observer (``design.offset_free``)."""
     base, source = design_model(cfg)
-    plant = with_input_delay(base, cfg.design.transport_delay_samples)
+    plant, G, Cm, notes = augmented_plant(cfg, base)
+    if notes:
+        source += ", with " + ", ".join(notes)
     n_p, n0 = plant.A.shape[0], base.A.shape[0]
     Q0, R = weights(cfg)
     Q = np.zeros((n_p, n_p))
@@ -214,25 +300,28 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
     Lc = prefilter(plant, Kc)
     steady = np.linalg.solve(np.eye(n_p) - plant.A, plant.B).ravel()
 
-    # process noise w = B v_input enters with the plant input, i.e. before the delay line
-    G = np.vstack([base.B, np.zeros((n_p - n0, 1))])
+    # the gains are computed for process_noise_factor x the input noise (a margin for model
+    # error); the covariances reported are those of the configured noise
     noise_var = [cfg.noise.input_variance_V2]
+    gain_var = [cfg.noise.input_variance_V2 * cfg.design.process_noise_factor]
     model = plant
     offset_free = cfg.design.offset_free == "disturbance_observer"
     if offset_free:
         model = with_input_disturbance(plant)
+        Cm = np.hstack([Cm, [[0.0]]])
         G = np.block([[G, np.zeros((n_p, 1))], [np.zeros((1, 1)), np.ones((1, 1))]])
         noise_var.append(cfg.design.disturbance_variance_V2)
+        gain_var.append(cfg.design.disturbance_variance_V2)
         Kc = np.hstack([Kc, [[1.0]]])  # u = -Kc x - d + Lc r
         steady = np.append(steady, 0.0)
         source += ", with an input-disturbance observer (offset-free)"
     n = model.A.shape[0]
 
     S_n = cfg.sensing.sensitivity_N_per_V
-    Cy = model.C / S_n
+    Cy = Cm / S_n
     Rv = cfg.noise.measurement_variance_V2
-    QN = np.diag(noise_var)
-    Qw = G @ QN @ G.T
+    Qw = G @ np.diag(noise_var) @ G.T
+    QN = np.diag(gain_var)
     M_opt = measurement_update_gain(model, G, Cy, QN, Rv)
     if cfg.design.kalman == "paper":
         if n != n0 or cfg.design.noise_adaptive:

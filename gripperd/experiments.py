@@ -40,6 +40,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
                "mismatch table: the paper's and the offset-free design under plant errors"),
     Experiment("sweep", "gripperd.studies", "study_sweep",
                "balls of 60-95 um, fixed V_in0 against gain scheduling", plot=False),
+    Experiment("montecarlo", "gripperd.montecarlo", "study_montecarlo",
+               "N truth plants from the stated ranges: paper, offset-free and default design",
+               options=("n",)),
 )
 
 BY_NAME: dict[str, Experiment] = {e.name: e for e in EXPERIMENTS}
