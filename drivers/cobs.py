@@ -9,11 +9,30 @@ CRC-16/MCRF4XX (MAVLink's checksum): polynomial 0x1021 reflected (0x8408), init 
 XOR; check value ``crc16_mcrf4xx(b"123456789") == 0x6F91``.  It is computed with
 ``binascii.crc_hqx`` (the non-reflected CRC-CCITT, in C) on bit-reversed bytes, which equals
 the reflected algorithm; ``crc16_mcrf4xx_reference`` is the plain table form, for tests.
+(``crc_hqx`` alone is CRC-16/XMODEM-style CCITT: same polynomial, not reflected; it does not
+give the MCRF4XX value without the bit reversal.)  ``crc16_mcrf4xx_ok(raw)`` checks a frame
+with its CRC appended in one call: the residue of a reflected CRC without final XOR is 0.
+
+The codec: ``cobs_encode``/``cobs_decode`` use the C codec of the PyPI package ``cobs``
+(``cobs.cobs``, ~0.08 us a frame against ~2 us here in Python) when it is installed, and the
+pure-Python ``cobs_encode_reference``/``cobs_decode_reference`` otherwise; the tests compare
+the two.  ``CODEC`` says which is in use.
 """
 
 from __future__ import annotations
 
 import binascii
+
+try:  # the C codec (PyPI ``cobs``); its pure-Python fallback module is no faster than ours
+    from cobs.cobs import DecodeError as _CDecodeError
+    from cobs.cobs import decode as _c_decode
+    from cobs.cobs import encode as _c_encode
+
+    CODEC = "c" if type(_c_encode).__name__ == "builtin_function_or_method" else "python"
+except ImportError:  # pragma: no cover - the dependency is declared
+    _c_decode = _c_encode = None
+    _CDecodeError = ValueError
+    CODEC = "python"
 
 
 class CobsError(ValueError):
@@ -31,9 +50,21 @@ def _reverse16(x: int) -> int:
     return (_REV8[x & 0xFF] << 8) | _REV8[x >> 8]
 
 
+_crc_hqx = binascii.crc_hqx
+
+
 def crc16_mcrf4xx(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
     """CRC-16/MCRF4XX of ``data`` (``crc`` continues a previous call's result)."""
-    return _reverse16(binascii.crc_hqx(bytes(data).translate(_REV8), _reverse16(crc)))
+    if not isinstance(data, (bytes, bytearray)):
+        data = bytes(data)
+    r = _crc_hqx(data.translate(_REV8), (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+    return (_REV8[r & 0xFF] << 8) | _REV8[r >> 8]
+
+
+def crc16_mcrf4xx_ok(raw: bytes | bytearray) -> bool:
+    """True when ``raw`` ends with the right CRC-16/MCRF4XX (little-endian) of what precedes
+    it: the CRC over the whole, CRC included, is 0 (one C call, no slicing)."""
+    return _crc_hqx(raw.translate(_REV8), 0xFFFF) == 0
 
 
 def _table() -> list[int]:
@@ -59,8 +90,8 @@ def crc16_mcrf4xx_reference(data: bytes | bytearray, crc: int = 0xFFFF) -> int:
 _CODE = [bytes([i + 1]) for i in range(254)]
 
 
-def cobs_encode(data: bytes | bytearray) -> bytes:
-    """COBS-encode ``data``; the result holds no 0x00 (the delimiter is not appended)."""
+def cobs_encode_reference(data: bytes | bytearray) -> bytes:
+    """COBS-encode ``data`` in Python; the result holds no 0x00 (no delimiter appended)."""
     blocks = bytes(data).split(b"\x00")
     if len(data) < 254:  # fast path: no group can reach 254 bytes
         return b"".join([_CODE[len(b)] + b for b in blocks])
@@ -79,8 +110,9 @@ def cobs_encode(data: bytes | bytearray) -> bytes:
     return bytes(out)
 
 
-def cobs_decode(data: bytes | bytearray) -> bytes:
-    """Decode one COBS frame (without its delimiter); raises ``CobsError`` if malformed."""
+def cobs_decode_reference(data: bytes | bytearray) -> bytes:
+    """Decode one COBS frame (without its delimiter) in Python; raises ``CobsError`` if
+    malformed."""
     data = bytes(data)
     if 0 in data:
         raise CobsError("0x00 inside a COBS frame")
@@ -106,6 +138,29 @@ def cobs_decode(data: bytes | bytearray) -> bytes:
         if len(part) != 254 and i < n:
             out.append(0)
     return bytes(out)
+
+
+if _c_encode is not None and CODEC == "c":
+    cobs_decode_fast = _c_decode
+    """The C decoder itself (raises ``COBS_ERRORS``): for the per-frame path."""
+
+    def cobs_encode(data: bytes | bytearray) -> bytes:
+        """COBS-encode ``data``; the result holds no 0x00 (the delimiter is not appended)."""
+        return _c_encode(data if isinstance(data, (bytes, bytearray)) else bytes(data))
+
+    def cobs_decode(data: bytes | bytearray) -> bytes:
+        """Decode one COBS frame (without its delimiter); raises ``CobsError`` if malformed."""
+        try:
+            return _c_decode(data if isinstance(data, (bytes, bytearray)) else bytes(data))
+        except _CDecodeError:
+            return cobs_decode_reference(data)  # raises CobsError with the reference's reason
+else:  # pragma: no cover - without the C codec
+    cobs_encode = cobs_encode_reference
+    cobs_decode = cobs_decode_reference
+    cobs_decode_fast = cobs_decode_reference
+
+COBS_ERRORS = (CobsError, _CDecodeError)
+"""What ``cobs_decode_fast`` raises on a malformed frame."""
 
 
 def max_encoded_size(n: int) -> int:

@@ -66,6 +66,13 @@ _T_DATA, _T_ACK, _T_STATUS, _T_ID, _T_HB = (int(T.DATA), int(T.ACK), int(T.STATU
                                             int(T.HEARTBEAT))
 
 
+_Block = tuple[int, int, int, tuple[int, ...], tuple[int, ...]]
+_unpack_data_full = dp.DATA_FULL.unpack_from
+_DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
+_CODES, _CODES_AT = dp.CODES, dp.DATA_CODES_AT
+_pack_code, _OUT_AT, _output_frame_into = dp.PACK_CODE, dp.OUTPUT_CODES_AT, dp.output_frame_into
+
+
 def _unwrap(idx32: int, ref: int) -> int:
     """The full sample index nearest ``ref`` whose low 32 bits are ``idx32``."""
     return ref + ((idx32 - ref + _HALF) % _FULL) - _HALF
@@ -168,6 +175,7 @@ class SerialDaq:
         self._next_attempt = 0.0
         self._last_tx = -math.inf
         self._scale = [(0.0, 1.0)] * params.channels  # (lo, lsb): V = lo + (code + 32768) lsb
+        self._lo0, self._lsb0 = 0.0, 1.0
         self._measuring = False
         self._echoes: list[tuple[int, int]] = []
         self._next_k = 0
@@ -179,28 +187,32 @@ class SerialDaq:
     def _reset_stream(self) -> None:
         self._expect_idx: int | None = None
         self._rx_seq: int | None = None
-        self._in_ids: list[int] = []
-        self._in_vo: list[float] = []
-        self._in_mo: list[float] = []
-        self._in_end: list[int] = []
-        self._in_u: list[int] = []
-        self._ids: list[int] = [0]
-        self._vo: list[float] = [math.nan]
-        self._mo: list[float] = [math.nan]
-        self._late: list[float] = [0.0]
-        self._due: list[float] = [math.inf]
+        # DATA frames received and not handed to the loop yet: (first, n, channels, codes,
+        # channel-0 codes), the codes as the frame's one unpack gave them (no per-sample object)
+        self._in_frames: list[_Block] = []
+        self._frames: list[_Block] = []  # the frames of the last refill; _fi: the current one
+        self._fi = 0
+        self._f0 = 0  # the current frame: first index, samples, channels, codes, channel 0
+        self._fn = 0
+        self._ch = 1
+        self._codes: tuple[int, ...] = ()
+        self._c0: tuple[int, ...] = ()
+        self._j = 0  # the current sample's place in its frame
+        self._last = 0  # the newest sample index of the last refill
+        self._blate = 0.0  # backlog of the current frame, s
+        self._ref = math.inf  # arrival reference of the last refill: due(u) = ref + u period
         self._t_ref: float | None = None
         self._t_read = 0.0
-        self._i = 0
-        self._len = 0
         self.vout = math.nan
         self.cur_id = -1
         self._k_off: int | None = None
         self._skip_backlog = False
         self._progress_pending = False
+        # outputs: the current run's codes are packed straight into the OUTPUT frame buffer
         self._q_first = -1
-        self._q_codes: list[int] = []
-        self._q_runs: list[tuple[int, list[int]]] = []
+        self._q_n = 0
+        self._q_runs: list[tuple[int, int, bytes]] = []  # closed runs: first, n, payload
+        self._obuf = bytearray(dp.MAX_FRAME)
 
     # ------------------------------------------------------------------ port
     def open(self) -> None:
@@ -298,23 +310,26 @@ class SerialDaq:
     def _pump(self, block: bool) -> None:
         data = self._read(block)
         if data:
-            for frame in self.decoder.feed(data):
+            for raw in self.decoder.feed_raw(data):
                 try:
-                    self._dispatch(frame)
+                    if raw[1] == _T_DATA and len(raw) >= _DATA_MIN:
+                        self._on_data(raw)
+                    else:
+                        self._dispatch(dp.frame_of(raw))
                 except dp.ProtocolError:
                     self.decoder.stats.malformed += 1
 
-    def _dispatch(self, f: dp.Frame) -> None:
+    def _device_state(self, seq: int, flags: int) -> None:
+        """What every device frame says: its sequence number and the device flags."""
         if self._rx_seq is not None:
-            gap = (f.seq - self._rx_seq - 1) & 0xFFFF
+            gap = (seq - self._rx_seq - 1) & 0xFFFF
             if gap:
                 self.stats.seq_gaps += gap
-        self._rx_seq = f.seq
-        flags = f.flags
+        self._rx_seq = seq
         self.device_flags = flags
         if self.armed and flags & _TRIPPED:
             self.armed = self._arm_confirmed = False
-            self._q_codes, self._q_runs = [], []
+            self._drop_outputs()
             self.stats.watchdog_trips += 1
             self._fault = DriverError("DAQ watchdog tripped: the firmware disarmed HV (the host "
                                       "was silent too long)")
@@ -322,9 +337,12 @@ class SerialDaq:
             self.armed = self._arm_confirmed = False
             self._fault = DriverError("DAQ reports HV disarmed while the host had it armed"
                                       + (" (firmware fault)" if flags & _FAULT else ""))
+
+    def _dispatch(self, f: dp.Frame) -> None:
+        self._device_state(f.seq, f.flags)
         t = f.type
-        if t == _T_DATA:
-            self._on_data(f)
+        if t == _T_DATA:  # only a DATA frame too short for its head comes here (_pump)
+            dp.parse_data(f)  # raises ProtocolError
         elif t == _T_ACK:
             ack = dp.parse_ack(f)
             pending = self._pending.pop(ack.req_id, None)
@@ -344,56 +362,66 @@ class SerialDaq:
         elif t != _T_HB:
             self.stats.unknown_frames += 1
 
-    def _on_data(self, f: dp.Frame) -> None:
-        blk = dp.parse_data(f)
+    def _on_data(self, raw: bytes) -> None:
+        """A checked raw DATA frame (``Decoder.feed_raw``): header and head in one unpack, the
+        codes in one more; the frame is queued as it is, converted sample by sample as the loop
+        consumes it (``next_sample``)."""
+        (_, _, seq, idx, n, flags, ch, _, tag, applied, _code) = _unpack_data_full(raw)
+        # the device state, as _device_state (inlined: this runs once per block)
+        st = self.stats
+        rx = self._rx_seq
+        if rx is not None:
+            gap = (seq - rx - 1) & 0xFFFF
+            if gap:
+                st.seq_gaps += gap
+        self._rx_seq = seq
+        self.device_flags = flags
+        if (self.armed and flags & _TRIPPED) or (self._arm_confirmed and not flags & _ARMED):
+            self._rx_seq = rx
+            self._device_state(seq, flags)
+        k = n * ch
+        if ch == 0 or len(raw) != _DATA_MIN + 2 * k:
+            raise dp.ProtocolError(f"DATA of {n} samples x {ch} channels needs "
+                                   f"{dp.DATA_HEAD.size + 2 * k} payload bytes, got "
+                                   f"{len(raw) - _DATA_MIN + dp.DATA_HEAD.size}")
         exp = self._expect_idx
-        first = blk.first_idx if exp is None else _unwrap(blk.first_idx, exp)
-        n = blk.n
-        if exp is not None and not self._skip_backlog:
-            if first > exp:
-                self.stats.lost_samples += first - exp
-                self.stats.lost_spans += 1
-            elif first < exp:
-                self.stats.out_of_order += 1
-                return
+        if exp is None:
+            first = idx
+        else:
+            first = exp + ((idx - exp + _HALF) % _FULL) - _HALF
+            if not self._skip_backlog:
+                if first > exp:
+                    st.lost_samples += first - exp
+                    st.lost_spans += 1
+                elif first < exp:
+                    st.out_of_order += 1
+                    return
         self._expect_idx = first + n
         if n == 0:
             return
-        ch = blk.channels
-        codes = blk.codes
-        lo, lsb = self._scale[0]
+        codes = _CODES[k](raw, _CODES_AT)
         c0 = codes[0::ch] if ch > 1 else codes
-        self._in_vo.extend([lo + (c + 32768) * lsb for c in c0])
-        if ch > 1 and len(self._scale) > 1:
-            lo1, lsb1 = self._scale[1]
-            self._in_mo.extend([lo1 + (c + 32768) * lsb1 for c in codes[1::ch]])
-        else:
-            self._in_mo.extend([math.nan] * n)
-        self._in_ids.extend(range(first, first + n))
-        self._in_end.extend([first + n - 1] * n)
-        self._in_u.extend(range(first + n, first + 2 * n))
-        obs = self._t_read - (first + n) * self.period_s
+        self._in_frames.append((first, n, ch, codes, c0))
+        p = self.period_s
+        obs = self._t_read - (first + n) * p
         ref = self._t_ref
-        if ref is None or obs < ref + n * self.period_s * DRIFT_ALLOWANCE:
+        if ref is None or obs < ref + n * p * DRIFT_ALLOWANCE:
             self._t_ref = obs
         else:
-            self._t_ref = ref + n * self.period_s * DRIFT_ALLOWANCE
-        sat = c0.count(CODE_MAX) + c0.count(CODE_MIN)
-        if sat:
-            self.stats.saturated_samples += sat
-        flags = blk.flags
+            self._t_ref = ref + n * p * DRIFT_ALLOWANCE
+        if CODE_MAX in c0 or CODE_MIN in c0:
+            st.saturated_samples += c0.count(CODE_MAX) + c0.count(CODE_MIN)
         if flags & (_LATE | _CLAMPED | _OVERRUN):
-            st = self.stats
             st.late_output_frames += bool(flags & _LATE)
             st.clamped_output_frames += bool(flags & _CLAMPED)
             st.tx_overrun_frames += bool(flags & _OVERRUN)
         if flags & _ECHO:
-            tag = _unwrap(blk.out_tag, first)
-            d = _unwrap(blk.out_applied_idx, first) - tag
+            tag = first + ((tag - first + _HALF) % _FULL) - _HALF
+            d = first + ((applied - first + _HALF) % _FULL) - _HALF - tag
             if self._measuring:
                 self._echoes.append((tag, d))
             elif self.delay_samples >= 0 and d != self.delay_samples:
-                self.stats.delay_mismatch_frames += 1
+                st.delay_mismatch_frames += 1
 
     # ------------------------------------------------------------------ commands
     def _cmd_frame(self, opcode: int, args: bytes = b"") -> tuple[int, bytes]:
@@ -454,6 +482,7 @@ class SerialDaq:
         code = math.floor((v_in - lo) * CODE_SPAN / (hi - lo) + 1e-9) + CODE_MIN
         self.limit_code = max(self.zero_code, min(top, code))
         self._scale = [(a, (b - a) / CODE_SPAN) for a, b in info.adc_ranges_V]
+        self._lo0, self._lsb0 = self._scale[0] if self._scale else (math.nan, math.nan)
         return info
 
     def _check_identity(self, info: dp.Identity) -> None:
@@ -528,22 +557,27 @@ class SerialDaq:
 
     def _discard_buffer(self) -> None:
         """Drop samples received but not consumed; tell the device how far we got."""
-        rest = self._ids[self._i + 1:self._len] + self._in_ids
+        rest = [(self._f0 + self._j + 1, self._fn - self._j - 1)] if self._fn else []
+        rest += [(b[0], b[1]) for b in self._frames[self._fi + 1:] + self._in_frames]
+        rest = [(first, n) for first, n in rest if n > 0]
         if rest:
-            self.stats.skipped_samples += len(rest)
-            self.cur_id = rest[-1]
+            self.stats.skipped_samples += sum(n for _, n in rest)
+            self.cur_id = rest[-1][0] + rest[-1][1] - 1
             self._progress_pending = True
-        self._in_ids, self._in_vo, self._in_mo, self._in_end = [], [], [], []
-        self._in_u = []
-        self._len = 0
-        self._i = 0
+        self._in_frames = []
+        self._frames = []
+        self._fi = 0
+        self._fn = 0
+        self._j = 0
         self._skip_backlog = True
 
     def connect(self) -> int:
-        """Open, identify, configure, send the limits, start the stream, measure the delay."""
+        """Open, identify, bring the device to a known state (``reset_device``), configure, send
+        the limits, start the stream, measure the delay."""
         try:
             self.open()
             self.identify()
+            self.reset_device()
             self.configure()
             self.set_limits()
             self.start_stream()
@@ -554,6 +588,16 @@ class SerialDaq:
         if self._delay_at_start is None:
             self._delay_at_start = d
         return d
+
+    def reset_device(self) -> None:
+        """HV disarmed, stream stopped: the state CONFIGURE needs, whatever the device was left
+        in (a host killed mid-grip, a crash or a watchdog abort leaves it streaming, maybe armed
+        or tripped; CONFIGURE is refused while streaming).  Both commands are harmless when the
+        device is already so; the WATCHDOG_TRIPPED latch clears at the next ARM."""
+        self.armed = False
+        self._arm_confirmed = False
+        self.command(Opcode.DISARM)
+        self.command(Opcode.STOP)
 
     def arm(self) -> None:
         """Ask the firmware to switch the HV-enable line on (non-blocking; a refusal or a
@@ -575,7 +619,7 @@ class SerialDaq:
         """HV off: drop queued outputs, send DISARM now.  Never raises."""
         self.armed = False
         self._arm_confirmed = False
-        self._q_codes, self._q_runs = [], []
+        self._drop_outputs()
         if self.connected:
             with contextlib.suppress(DriverError):
                 self._command_async(Opcode.DISARM)
@@ -592,38 +636,58 @@ class SerialDaq:
     # ------------------------------------------------------------------ outputs
     def queue_output(self, code: int) -> None:
         """Queue an amplifier-input DAC code for the current sample (the last write in a tick
-        wins); sent by ``flush`` as one OUTPUT frame per run of consecutive tags."""
+        wins); sent by ``flush`` as one OUTPUT frame per run of consecutive tags.  The code is
+        packed straight into the frame buffer: no per-sample object."""
         tag = self.cur_id
-        q = self._q_codes
-        if q:
-            nxt = self._q_first + len(q)
+        n = self._q_n
+        if n:
+            nxt = self._q_first + n
             if tag == nxt:
-                q.append(code)
+                if n < MAX_OUTPUTS_PER_FRAME:
+                    _pack_code(self._obuf, _OUT_AT + 2 * n, code)
+                    self._q_n = n + 1
+                    return
+            elif tag == nxt - 1:
+                _pack_code(self._obuf, _OUT_AT + 2 * n - 2, code)
                 return
-            if tag == nxt - 1:
-                q[-1] = code
-                return
-            self._q_runs.append((self._q_first, q))
+            self._q_runs.append((self._q_first, n, bytes(self._obuf[_OUT_AT:_OUT_AT + 2 * n])))
         self._q_first = tag
-        self._q_codes = [code]
+        _pack_code(self._obuf, _OUT_AT, code)
+        self._q_n = 1
+
+    def _drop_outputs(self) -> None:
+        self._q_n = 0
+        self._q_runs = []
 
     def flush(self) -> None:
         """Send the queued outputs (one write), or a heartbeat when due."""
         if not self.connected:
-            self._q_codes, self._q_runs = [], []
+            self._drop_outputs()
             return
-        runs = self._q_runs
-        if self._q_codes:
-            runs.append((self._q_first, self._q_codes))
-        if runs:
+        n = self._q_n
+        if n and not self._q_runs:  # the steady state: one run, one frame
+            seq = self._tx_seq
+            self._tx_seq = (seq + 1) & 0xFFFF
+            data = _output_frame_into(self._obuf, seq, self._q_first, n)
+            st = self.stats
+            st.output_frames += 1
+            st.outputs_sent += n
+            self._q_n = 0
+            self._progress_pending = False
+            self._write(data)
+        elif n or self._q_runs:
             buf = bytearray()
-            for first, codes in runs:
-                for j in range(0, len(codes), MAX_OUTPUTS_PER_FRAME):
-                    chunk = codes[j:j + MAX_OUTPUTS_PER_FRAME]
-                    buf += self._frame(T.OUTPUT, first + j, len(chunk), dp.output_payload(chunk))
-                    self.stats.output_frames += 1
-                    self.stats.outputs_sent += len(chunk)
-            self._q_runs, self._q_codes = [], []
+            for first, k, payload in self._q_runs:
+                buf += self._frame(T.OUTPUT, first, k, payload)
+                self.stats.output_frames += 1
+                self.stats.outputs_sent += k
+            if n:
+                seq = self._tx_seq
+                self._tx_seq = (seq + 1) & 0xFFFF
+                buf += _output_frame_into(self._obuf, seq, self._q_first, n)
+                self.stats.output_frames += 1
+                self.stats.outputs_sent += n
+            self._drop_outputs()
             self._progress_pending = False
             self._write(bytes(buf))
         elif (self._progress_pending
@@ -639,26 +703,46 @@ class SerialDaq:
     def next_sample(self) -> int:
         """Advance to the next sample (reading a block when the buffer is empty); returns the
         loop's tick index."""
-        i = self._i + 1
-        if i >= self._len:
-            self._refill()
-            i = 0
-        self._i = i
-        cur = self._ids[i]
+        j = self._j + 1
+        if j >= self._fn:
+            self._next_frame()
+            j = 0
+        self._j = j
+        cur = self._f0 + j
         self.cur_id = cur
-        self.vout = self._vo[i]
+        self.vout = self._lo0 + (self._c0[j] + 32768) * self._lsb0
         return cur + self._k_off  # type: ignore[operator]
+
+    @property
+    def _i(self) -> int:
+        """The current sample's place in the samples of the last refill (diagnostics, tests)."""
+        return sum(b[1] for b in self._frames[:self._fi]) + self._j if self._fn else 0
+
+    @property
+    def _len(self) -> int:
+        """The samples of the last refill (0 after a discard)."""
+        return sum(b[1] for b in self._frames) if self._fn else 0
+
+    def _next_frame(self) -> None:
+        """The next frame of the last refill, or a refill (blocking for the next block)."""
+        fi = self._fi + 1
+        if fi >= len(self._frames):
+            self._refill()
+            fi = 0
+        self._fi = fi
+        self._f0, self._fn, self._ch, self._codes, self._c0 = self._frames[fi]
+        self._blate = (self._last - self._f0 - self._fn + 1) * self.period_s
 
     def lateness_s(self) -> float:
         """How late the current sample is handled: now minus the time it was due, i.e. the
         earliest observed arrival of its frame plus one period per sample before it in the
         frame (the host may process a block at the sample rate); 0 when early."""
-        late = self._now() - self._due[self._i]
+        late = self._now() - (self._ref + (self._f0 + self._fn + self._j) * self.period_s)
         return late if late > 0.0 else 0.0
 
     def backlog_s(self) -> float:
         """Samples already received beyond the current sample's frame, times the period."""
-        return self._late[self._i]
+        return self._blate
 
     @property
     def host_paced(self) -> bool:
@@ -673,7 +757,11 @@ class SerialDaq:
 
     def monitor_V(self) -> float:
         """The monitor channel (1) of the current sample, volts at the ADC."""
-        return self._mo[self._i]
+        ch = self._ch
+        if ch < 2 or len(self._scale) < 2 or not self._codes:
+            return math.nan
+        lo1, lsb1 = self._scale[1]
+        return lo1 + (self._codes[self._j * ch + 1] + 32768) * lsb1
 
     def _refill(self) -> None:
         if self._fatal is not None:
@@ -681,7 +769,7 @@ class SerialDaq:
         if not self.connected:
             self._reconnect_step()
         now = self._now()
-        for req, (op, deadline) in list(self._pending.items()):
+        for req, (op, deadline) in list(self._pending.items()) if self._pending else ():
             if now > deadline:
                 del self._pending[req]
                 if op == Opcode.ARM:
@@ -692,36 +780,32 @@ class SerialDaq:
             raise fault
         self.flush()
         deadline = now + self.params.stall_timeout_s
-        while not self._in_ids:
+        while not self._in_frames:
             self._pump(block=True)
-            if not self._in_ids and self._now() > deadline:
+            if not self._in_frames and self._now() > deadline:
                 self.stats.stalls += 1
                 raise DriverError(f"DAQ stream stalled: no sample for "
                                   f"{self.params.stall_timeout_s:g} s")
         self._pump(block=False)
-        ids, vo, mo, ends, us = (self._in_ids, self._in_vo, self._in_mo, self._in_end,
-                                 self._in_u)
+        frames = self._in_frames
+        self._in_frames = []
         if self._skip_backlog:
             self._skip_backlog = False
-            keep = ends.index(ends[-1])
-            if keep:
-                self.stats.skipped_samples += keep
-                self.cur_id = ids[keep - 1]
+            if len(frames) > 1:  # keep the newest frame only
+                self.stats.skipped_samples += sum(b[1] for b in frames[:-1])
+                self.cur_id = frames[-2][0] + frames[-2][1] - 1
                 self._progress_pending = True
-                ids, vo, mo, ends, us = ids[keep:], vo[keep:], mo[keep:], ends[keep:], us[keep:]
-        self._in_ids, self._in_vo, self._in_mo, self._in_end, self._in_u = [], [], [], [], []
-        last = ids[-1]
-        p = self.period_s
-        late = [(last - e) * p for e in ends]
-        backlog = last - ends[0]
+                frames = frames[-1:]
+        newest = frames[-1]
+        last = newest[0] + newest[1] - 1
+        backlog = last - frames[0][0] - frames[0][1] + 1
         if backlog > self.stats.max_backlog_samples:
             self.stats.max_backlog_samples = backlog
-        ref = self._t_ref if self._t_ref is not None else self._now()
-        self._due = [ref + u * p for u in us]
-        self._ids, self._vo, self._mo, self._late = ids, vo, mo, late
-        self._len = len(ids)
+        self._ref = self._t_ref if self._t_ref is not None else self._now()
+        self._last = last
+        self._frames = frames
         if self._k_off is None:
-            self._k_off = self._next_k - ids[0]
+            self._k_off = self._next_k - frames[0][0]
         if self._progress_pending:
             self.flush()
 

@@ -11,6 +11,13 @@ device frames: the counter when sent).  Samples and outputs are int16 codes; a c
 This module is pure (no I/O): frame building and parsing, payload layouts, and the incremental
 ``Decoder`` that turns an arbitrary byte stream (split, concatenated, noisy) into frames and
 counts what it had to throw away.
+
+The per-block path of the host (drivers/daq.py) uses the cheap forms: ``Decoder.feed_raw``
+(checked raw frames as bytes, no ``Frame`` objects; the C COBS codec and a one-call CRC check),
+``DATA_FULL`` (header and DATA head in one precompiled unpack), ``CODES[k]`` (precompiled
+unpackers of k int16 codes) and ``output_frame_into`` (an OUTPUT frame built in a reused
+buffer the codes were packed into one by one).  They give the same bytes and the same
+decisions as the plain forms, which stay the reference (tests/test_daq_fastpath.py).
 """
 
 from __future__ import annotations
@@ -21,7 +28,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from drivers.cobs import CobsError, cobs_decode, cobs_encode, crc16_mcrf4xx, max_encoded_size
+from drivers.cobs import (  # noqa: F401 - cobs_decode: part of this module's interface
+    COBS_ERRORS,
+    cobs_decode,
+    cobs_decode_fast,
+    cobs_encode,
+    crc16_mcrf4xx,
+    crc16_mcrf4xx_ok,
+    max_encoded_size,
+)
 
 VERSION = 1
 HEADER = struct.Struct("<BBHIHH")
@@ -197,6 +212,39 @@ def output_payload(codes: Sequence[int]) -> bytes:
     return struct.pack(f"<{len(codes)}h", *codes)
 
 
+# ------------------------------------------------------------------------------ the per-block path
+DATA_FULL = struct.Struct("<BBHIHHBBIIh")
+"""Header and DATA head of a raw DATA frame: ver, type, seq, idx, n, flags, channels, -,
+out_tag, out_applied_idx, out_code (24 bytes; the codes follow, then the CRC)."""
+DATA_CODES_AT = DATA_FULL.size
+CODES = [struct.Struct(f"<{k}h").unpack_from for k in range(MAX_PAYLOAD // 2 + 1)]
+"""``CODES[k](raw, offset)``: k little-endian int16 codes, precompiled for every k a frame can
+hold."""
+OUTPUT_CODES_AT = HEADER.size
+"""Where an OUTPUT frame's codes start in the buffer ``output_frame_into`` builds from."""
+PACK_CODE = struct.Struct("<h").pack_into
+"""``PACK_CODE(buf, OUTPUT_CODES_AT + 2 * i, code)``: the i-th code of an OUTPUT frame."""
+_pack_header_into = HEADER.pack_into
+_pack_crc_into = CRC.pack_into
+_T_OUTPUT = 0x02
+
+
+def output_frame_into(buf: bytearray, seq: int, first: int, n: int) -> bytes:
+    """The wire bytes of the OUTPUT frame tagged ``first`` whose ``n`` codes were packed at
+    ``buf[OUTPUT_CODES_AT:OUTPUT_CODES_AT + 2 n]`` (``PACK_CODE``); the header and CRC are
+    written around them in ``buf`` (at least ``MAX_FRAME`` bytes long)."""
+    end = OUTPUT_CODES_AT + 2 * n
+    _pack_header_into(buf, 0, VERSION, _T_OUTPUT, seq & 0xFFFF, first & 0xFFFFFFFF, n, 0)
+    _pack_crc_into(buf, end, crc16_mcrf4xx(buf[:end]))
+    return cobs_encode(buf[:end + 2]) + b"\x00"
+
+
+def frame_of(raw: bytes) -> Frame:
+    """The ``Frame`` of a raw frame that ``Decoder.feed_raw`` returned (checked already)."""
+    _, ftype, seq, idx, n, flags = _unpack_header(raw)
+    return Frame(ftype, seq, idx, n, flags, raw[12:-2])
+
+
 def parse_output(f: Frame) -> tuple[int, ...]:
     if len(f.payload) != 2 * f.n:
         raise ProtocolError(f"OUTPUT of {f.n} values needs {2 * f.n} bytes, got {len(f.payload)}")
@@ -344,6 +392,8 @@ class Identity:
 
 
 # ------------------------------------------------------------------------------ decoder
+_MIN_RAW = HEADER.size + CRC.size
+
 @dataclass
 class DecoderStats:
     """What the decoder saw and what it threw away (cumulative)."""
@@ -373,12 +423,23 @@ class Decoder:
         self._discarding = False
 
     def feed(self, data: bytes | bytearray) -> list[Frame]:
+        """The complete, valid frames this chunk finished, as ``Frame`` objects."""
+        return [frame_of(raw) for raw in self.feed_raw(data)]
+
+    def feed_raw(self, data: bytes | bytearray) -> list[bytes]:
+        """As ``feed``, but each frame as its raw bytes (header | payload | crc), checked:
+        COBS, length, CRC and version are right.  The same counters as ``feed``."""
         if not data:
             return []
         st = self.stats
-        parts = (self._buf + bytes(data)).split(b"\x00")
+        buf = self._buf
+        if buf:
+            data = buf + data
+        elif type(data) is not bytes:
+            data = bytes(data)
+        parts = data.split(b"\x00")
         self._buf = parts.pop()
-        out: list[Frame] = []
+        out: list[bytes] = []
         for part in parts:
             if self._discarding:
                 self._discarding = False
@@ -387,17 +448,20 @@ class Decoder:
             if not part:
                 continue
             try:
-                frame = parse_raw(cobs_decode(part))
-            except CobsError:
+                raw = cobs_decode_fast(part)
+            except COBS_ERRORS:
                 st.cobs_errors += 1
-            except CrcError:
-                st.crc_errors += 1
-            except ProtocolError:
-                st.malformed += 1
             else:
-                st.frames += 1
-                out.append(frame)
-                continue
+                if len(raw) < _MIN_RAW:  # the order of parse_raw's checks: length, CRC, version
+                    st.malformed += 1
+                elif not crc16_mcrf4xx_ok(raw):
+                    st.crc_errors += 1
+                elif raw[0] != VERSION:
+                    st.malformed += 1
+                else:
+                    st.frames += 1
+                    out.append(raw)
+                    continue
             st.resyncs += 1
             st.bytes_dropped += len(part)
         if len(self._buf) > self.max_encoded:
