@@ -8,6 +8,7 @@ dotted path of the field.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -16,10 +17,29 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from drivers.hwconfig import HardwareParams
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-if not (CONFIG_DIR / "sim.toml").exists():  # an installed package: the service's copy
-    CONFIG_DIR = Path("/etc/gripperd")
+ENV_CONFIG = "GRIPPERD_CONFIG"
+"""Environment variable naming the configuration file used when no ``--config`` is given."""
+
+
+def _config_dir() -> Path:
+    """config/ of a source checkout, else the copy installed with the package (package data
+    ``gripperd/configs``), else the service's /etc/gripperd."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here.parent / "config", here / "configs"):
+        if (candidate / "sim.toml").exists():
+            return candidate
+    return Path("/etc/gripperd")
+
+
+CONFIG_DIR = _config_dir()
 DEFAULT_CONFIG = CONFIG_DIR / "sim.toml"
+
+
+def default_config() -> Path:
+    """The configuration file used when none is named: ``$GRIPPERD_CONFIG``, else sim.toml."""
+    env = os.environ.get(ENV_CONFIG)
+    return Path(env) if env else DEFAULT_CONFIG
+
 
 Positive = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -422,7 +442,7 @@ def _read_toml(path: Path, chain: tuple[Path, ...] = ()) -> tuple[dict[str, Any]
 
 def load_config(path: str | Path | None = None) -> Config:
     """Load and validate a configuration file; raises ConfigError naming file and field."""
-    path = Path(path) if path is not None else DEFAULT_CONFIG
+    path = Path(path) if path is not None else default_config()
     try:
         data, text = _read_toml(path)
         return Config.model_validate({**data, "source_text": text})
