@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
 from gripperd import __version__
-from gripperd.config import DEFAULT_CONFIG, Config, ConfigError, load_config
+from gripperd.config import DEFAULT_CONFIG, ENV_CONFIG, Config, ConfigError, load_config
 
 if TYPE_CHECKING:
     from gripperd.design import Design
@@ -146,6 +146,45 @@ def cmd_keygen(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_config_check(args: argparse.Namespace) -> int:
+    from gripperd.config_tools import check
+
+    errors = check(args.file)
+    for line in errors:
+        print(f"gripperd: error: {line}", file=sys.stderr)
+    if errors:
+        return 2
+    print(f"{args.file}: valid")
+    return 0
+
+
+def cmd_config_show(args: argparse.Namespace) -> int:
+    from gripperd.config_tools import show
+
+    sys.stdout.write(show(args.config, args.json))
+    return 0
+
+
+def cmd_schemas(args: argparse.Namespace) -> int:
+    from gripperd import schemas
+
+    if args.check:
+        stale = schemas.stale(args.docs)
+        for p in stale:
+            print(f"gripperd: stale: {p} (run 'gripperd schemas')", file=sys.stderr)
+        return 1 if stale else 0
+    for p in schemas.write(args.docs):
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    from gripperd.completion import script
+
+    sys.stdout.write(script(args.shell, build_parser(), "gripperd"))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="gripperd", description="LQG force control of the FT-G100 microgripper bench.")
@@ -156,8 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name: str, func: Callable[[argparse.Namespace], int], help_: str
             ) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_)
-        p.add_argument("--config", type=Path, default=DEFAULT_CONFIG,
-                       help=f"configuration file (default: {DEFAULT_CONFIG.name})")
+        p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                       help=f"configuration file (default: ${ENV_CONFIG}, else "
+                            f"{DEFAULT_CONFIG.name})")
         p.set_defaults(func=func)
         return p
 
@@ -191,6 +231,40 @@ def build_parser() -> argparse.ArgumentParser:
     # handled in main() before parsing: listed here for --help only
     sub.add_parser("emulate", help="the DAQ emulator on a pty, backed by the simulated rig "
                                    "(`gripperd emulate --help`)")
+
+    p = sub.add_parser("config", help="check a configuration file; show the merged one",
+                       description="check a configuration file; show the merged one")
+    config_sub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION",
+                                  parser_class=_Parser)
+    p = config_sub.add_parser("check", help="validate FILE with its extends chain: one line "
+                              "per error, exit status 2 when invalid")
+    p.add_argument("file", type=Path, metavar="FILE", help="the configuration file")
+    p.set_defaults(func=cmd_config_check)
+    p = config_sub.add_parser("show", help="the merged, validated configuration with every "
+                              "default, as TOML (or --json)")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help=f"configuration file (default: ${ENV_CONFIG}, else "
+                        f"{DEFAULT_CONFIG.name})")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p.set_defaults(func=cmd_config_show)
+
+    from gripperd.schemas import DOCS_DIR
+
+    p = sub.add_parser("schemas", help="write the JSON Schemas of the protocol and of the "
+                       "configuration into docs/", description="write the JSON Schemas of the "
+                       "protocol (docs/schemas/) and of the configuration "
+                       "(docs/config.schema.json), generated from the pydantic models")
+    p.add_argument("--docs", type=Path, default=DOCS_DIR, metavar="DIR",
+                   help="the docs directory (default: the source tree's docs/)")
+    p.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 naming each file that is missing or stale")
+    p.set_defaults(func=cmd_schemas)
+
+    p = sub.add_parser("completion", help="print a shell completion script (bash)",
+                       description="print a bash completion script generated from this "
+                       "parser: source <(gripperd completion bash)")
+    p.add_argument("shell", choices=["bash"], help="the shell")
+    p.set_defaults(func=cmd_completion)
 
     from gripperd.experiments import EXPERIMENTS, help_text
 
