@@ -549,7 +549,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         try:
             writer = recording.RecordingWriter(out, header.dtype, attrs,
                                                recording.chunk_rows(rate))
-        except OSError as exc:
+        except (OSError, recording.RecordingError) as exc:  # DiskFull: nothing written
             raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
         cap = recording.Capture(writer, attrs["samples_expected"])
         if not progress.ansi:
@@ -602,30 +602,24 @@ def cmd_record(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- plot
 
 
-def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any] | None, str]:
-    """grip_summary.step_summary of the GRIP phase, or None and the reason there is none."""
+def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[Any, str]:
+    """grip_summary.reference_steps of the plotted samples (one row per reference change, each
+    against its own reference), or None and the reason there is none; and the notes."""
     from gripperd import recording
     from gripperd.supervisor import State
 
-    grip = data[data["state"] == State.GRIP]
-    if grip.size == 0:
+    if not np.any(data["state"] == State.GRIP):
         return None, "no GRIP phase in the plotted samples: no closed-loop figures"
-    if not np.any(np.isfinite(grip["force_ifm_N"])):
-        return None, ("no interferometer force (force_ifm_N) in the GRIP phase: the closed-loop "
-                      "figures need the true force")
     try:
         cfg = recording.config_from_attrs(attrs)
     except recording.RecordingError as exc:
         return None, f"no closed-loop figures: {exc}"
     from gripperd.actuation import InputMap
     from gripperd.design import design
-    from gripperd.grip_summary import step_summary
+    from gripperd.grip_summary import reference_steps
 
     d = design(cfg)
     notes = []
-    if data["state"][0] == State.GRIP:
-        notes.append("the plotted samples start inside the GRIP phase: t95 and overshoot are not "
-                     "those of the grip's force step")
     try:
         kc = json.loads(attrs.get("gains_json") or "{}").get("Kc")
     except (json.JSONDecodeError, AttributeError):
@@ -635,14 +629,15 @@ def _closed_loop(data: np.ndarray, attrs: dict[str, Any]) -> tuple[dict[str, Any
                      "recorded gains (another gripperd version?); the optimum figures use the "
                      "rebuilt one")
     try:
-        return step_summary(cfg, d, InputMap(cfg), data), "; ".join(notes)
+        table = reference_steps(cfg, data, d, InputMap(cfg))
     except (RuntimeError, ValueError, IndexError) as exc:
         return None, f"no closed-loop figures: {exc}"
+    return table, "; ".join([*table.notes, *notes])
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from gripperd import recording
-    from gripperd.grip_summary import format_step
+    from gripperd.grip_summary import format_step, format_steps
     from gripperd.plots import plot_grip
 
     src, out = Path(args.file), _writable(Path(args.out))
@@ -675,28 +670,38 @@ def cmd_plot(args: argparse.Namespace) -> int:
     title = (f"{src.name}: {shown.size} samples, {attrs.get('sample_rate_Hz', 0):g} Hz, "
              f"{state}, lost {attrs.get('lost_samples', 0)}; "
              f"recorded {attrs.get('record_started_at', '?')}")
+    table, note = _closed_loop(shown, attrs)
+    rows = table.rows if table is not None else []
     try:
-        plot_grip(data, out, title=title, operating_voltage_V=v0, window_s=window)
+        plot_grip(data, out, title=title, operating_voltage_V=v0, window_s=window, steps=rows)
     except OSError as exc:
         raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
-    summary, note = _closed_loop(shown, attrs)
+    if note and not rows:
+        print(f"{PROG}: warning: {note}", file=sys.stderr)
     if args.json:
         _print_json({
             "plot": str(out), "file": str(src), "samples": int(shown.size),
             "start_s": float(shown["t_s"][0]), "end_s": float(shown["t_s"][-1]),
             "complete": complete, "lost_samples": attrs.get("lost_samples"),
-            "operating_voltage_V": v0, "closed_loop": summary, "note": note or None,
+            "operating_voltage_V": v0, "closed_loop": rows[0] if rows else None,
+            "steps": rows, "force_source": None if table is None else table.force_source,
+            "note": note or None,
         })
         return EXIT_OK
     print(f"plot {out}: {shown.size} samples, {float(shown['t_s'][0]) * 1e3:.1f} to "
           f"{float(shown['t_s'][-1]) * 1e3:.1f} ms of {src} ({state}, lost "
           f"{attrs.get('lost_samples', 0)})")
-    if summary is not None:
+    if len(rows) == 1 and rows[0]["force_source"] == "interferometer" and \
+            rows[0]["noise_reduction_pct"] is not None:
         # the table of `gripperd simulate step`, without its title line (seed, noise profile)
-        body = format_step({**summary, "seed": None, "noise_profile": None}).splitlines()[1:]
-        print("closed-loop figures of the GRIP phase (true force: interferometer)")
+        r = {k: (math.nan if v is None else v) for k, v in rows[0].items()}
+        body = format_step({**r, "seed": None, "noise_profile": None}).splitlines()[1:]
+        print(f"closed-loop figures of the reference change at {r['start_s'] * 1e3:.1f} ms "
+              "(true force: interferometer)")
         print("\n".join(body))
-    if note:
+    elif table is not None and rows:
+        print(format_steps(table))
+    if note and rows:
         print(f"{PROG}: note: {note}", file=sys.stderr)
     return EXIT_OK
 
