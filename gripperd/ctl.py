@@ -741,6 +741,65 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ----------------------------------------------------------------------------- export, send
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from gripperd import export
+
+    if args.csv is None and args.netcdf is None:
+        raise UsageError("export needs --csv OUT.csv or --netcdf OUT.nc (or both)")
+    src = Path(args.file)
+    targets = [(Path(o), kind) for o, kind in ((args.csv, "csv"), (args.netcdf, "netcdf"))
+               if o is not None]
+    for out, _ in targets:
+        _writable(out)
+    try:
+        for out, kind in targets:
+            if kind == "csv":
+                n = export.write_csv(src, out)
+                print(f"exported {n} samples of {src} to {out} (CSV)")
+            else:
+                engine = export.write_netcdf(src, out)
+                print(f"exported {src} to {out} (NetCDF-4, {engine})")
+    except export.RecordingError as exc:
+        raise CommandFailed(str(exc)) from None
+    except OSError as exc:
+        raise CommandFailed(f"cannot export {str(src)!r}: {exc}") from None
+    return EXIT_OK
+
+
+def cmd_send(args: argparse.Namespace) -> int:
+    """One raw request: the JSON object as given (``v`` and ``id`` filled in), the reply as
+    one JSON object on stdout, also when the daemon refuses it (exit status 3)."""
+    try:
+        obj = json.loads(args.request)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"the request is not JSON: {exc}") from None
+    if not isinstance(obj, dict) or not isinstance(obj.get("cmd"), str):
+        raise UsageError('the request must be a JSON object with a "cmd", e.g. '
+                         '\'{"cmd": "grip", "force_N": 1e-05}\'')
+    if obj.get("v", 1) != 1 or isinstance(obj.get("v"), bool):
+        raise UsageError(f"gripperctl speaks protocol version 1, not v={obj['v']!r}")
+    fields = {k: v for k, v in obj.items() if k not in ("v", "id", "cmd")}
+    with _client(args) as client:
+        try:
+            reply = client.request(obj["cmd"], **fields)
+        except DaemonError as exc:
+            _print_json({"v": 1, "ok": False,
+                         "error": {"code": exc.code, "message": exc.message}})
+            raise
+    _print_json(reply)
+    return EXIT_OK
+
+
+def cmd_completion(args: argparse.Namespace) -> int:
+    from gripperd.completion import script
+
+    sys.stdout.write(script(args.shell, build_parser(), PROG))
+    return EXIT_OK
+
+
 # ----------------------------------------------------------------------------- parser
 
 
@@ -865,6 +924,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
                    help="write the fitted model as a [published_model] TOML fragment")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p = add("export", cmd_export,
+            "write a recording as CSV (state by name, NaN for missing values) or NetCDF-4 "
+            "(variables with units on the t_s coordinate; needs xarray and h5netcdf)")
+    p.add_argument("file", metavar="FILE.h5", help="a recording made by 'gripperctl record'")
+    p.add_argument("--csv", default=None, metavar="OUT.csv", help="the CSV file to write")
+    p.add_argument("--netcdf", default=None, metavar="OUT.nc", help="the NetCDF file to write")
+    p = add("send", cmd_send,
+            "send one raw JSON request (v and id are filled in) and print the reply as JSON")
+    p.add_argument("request", metavar="JSON", help='e.g. \'{"cmd": "grip", "force_N": 1e-05}\'')
+    p = add("completion", cmd_completion, "print a shell completion script (bash)")
+    p.add_argument("shell", choices=["bash"], help="the shell")
     return parser
 
 

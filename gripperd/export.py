@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
+import warnings
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -157,7 +158,10 @@ def write_netcdf(path: str | Path, out: str | Path) -> str:
     returns the engine used."""
     engine = netcdf_engine()
     ds = dataset(path)
-    ds.to_netcdf(out, mode="w", engine=engine, format="NETCDF4")
+    no_fill = {name: {"_FillValue": None} for name in ds.variables}  # NaN is a value here
+    with warnings.catch_warnings():  # h5netcdf warns of a fill value that is not written
+        warnings.filterwarnings("ignore", message="Creating variable with default fill_value")
+        ds.to_netcdf(out, mode="w", engine=engine, format="NETCDF4", encoding=no_fill)
     gaps_dataset(path).to_netcdf(out, mode="a", group=recording.GAPS, engine=engine,
                                  format="NETCDF4")
     return engine
