@@ -19,7 +19,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
 
-test: $(STAMP) lint
+test: $(STAMP) lint firmware-check
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
@@ -32,3 +32,26 @@ install-service:
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+
+# The DAQ firmware (firmware/, docs/firmware.md); a C compiler is required.
+# firmware-check: C unit tests, the same under ASan+UBSan, the decoder fuzz run, the host library
+# the emulator loads.  firmware: the Teensy 4.1 cross-build (installs arm-none-eabi-gcc as root
+# from Debian's packages when it is missing) and its flash/RAM use.
+.PHONY: firmware firmware-check firmware-isr-cost firmware-clean
+
+firmware-check:
+	$(MAKE) -s -C firmware check host
+
+firmware:
+	@command -v arm-none-eabi-gcc >/dev/null || { apt-get update -qq && \
+	  apt-get install -y -qq gcc-arm-none-eabi libnewlib-arm-none-eabi; }
+	$(MAKE) -s -C firmware teensy41
+
+firmware-isr-cost:
+	@command -v valgrind >/dev/null || { apt-get update -qq && apt-get install -y -qq valgrind; }
+	$(MAKE) -s -C firmware isr-cost
+
+firmware-clean:
+	$(MAKE) -s -C firmware clean
+
+clean: firmware-clean

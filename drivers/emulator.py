@@ -73,6 +73,7 @@ _STREAMING, _ARMED, _TRIPPED, _LIMITS = (int(Flag.STREAMING), int(Flag.ARMED),
                                          int(Flag.WATCHDOG_TRIPPED), int(Flag.LIMITS_SET))
 _MASK32 = 0xFFFFFFFF
 PR_SET_TIMERSLACK = 29
+REALTIME_PRIORITY = 85
 
 
 # ------------------------------------------------------------------ the C core (host build)
@@ -232,7 +233,7 @@ class FirmwareCore:
         n = self.lib.host_link_peek(self.h, self._peek, WIRE_CHUNK)
         if not n:
             return b""
-        data = self._peek.raw[:n]
+        data = ctypes.string_at(self._peek, n)
         end = data.rfind(b"\x00") + 1
         if end == 0 and n < WIRE_CHUNK:
             return b""  # half a frame: the core is still writing it
@@ -248,12 +249,16 @@ def _us(t_s: float) -> int:
     return int(t_s * 1e6) & _MASK32
 
 
-def _set_timer_slack() -> None:
-    """1 ns timer slack for the calling thread (Linux): the emulator wakes at each block's
-    time, not up to 50 us later."""
+def _realtime_thread() -> None:
+    """Best effort, for the calling thread (Linux): 1 ns timer slack, so that the emulator
+    wakes at each block's time and not up to 50 us later, and SCHED_FIFO above the daemon's
+    loop (``rt.priority`` 80), as the timer interrupt of a real board is above anything its
+    host runs.  Without the privilege the emulator runs as it is."""
     with contextlib.suppress(OSError, AttributeError):
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    with contextlib.suppress(OSError, AttributeError, ValueError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
 
 
 # ------------------------------------------------------------------ the emulated board
@@ -499,7 +504,8 @@ class DaqEmulator:
     def run(self) -> None:
         """The board (blocks until ``stop``); an unexpected error ends it, kept in ``error``
         (the host then sees a stall)."""
-        _set_timer_slack()
+        if not self.lockstep:
+            _realtime_thread()
         try:
             self._loop()
         except BaseException as exc:  # keep it for the test or main() to report

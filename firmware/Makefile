@@ -59,3 +59,23 @@ isr-cost: $(BUILD)/bench/isr_cost
 
 clean:
 	rm -rf $(BUILD)
+
+# ------------------------------------------------------------------ Teensy 4.1 cross-build
+XCC     ?= arm-none-eabi-gcc
+XSIZE   ?= arm-none-eabi-size
+XFLAGS  := -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard -O2 -ffunction-sections \
+           -fdata-sections -ffreestanding
+T41     := port/teensy41
+T41_SRC := $(CORE) $(T41)/port.c $(T41)/startup.c $(T41)/usb_cdc_placeholder.c
+T41_HDR := $(HDRS) $(wildcard $(T41)/*.h) $(T41)/teensy41.ld
+
+$(BUILD)/teensy41/gripperd-daq.elf: $(T41_SRC) $(T41_HDR) Makefile
+	@mkdir -p $(@D)
+	$(XCC) $(CSTD) $(XFLAGS) $(INC) -I$(T41) -T $(T41)/teensy41.ld -nostartfiles \
+	  --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/teensy41/gripperd-daq.map \
+	  -o $@ $(T41_SRC)
+
+teensy41: $(BUILD)/teensy41/gripperd-daq.elf
+	$(XSIZE) -A $< | grep -E '^(section|\.boot|\.text|\.data|\.bss|\.ARM)'
+	$(XSIZE) -B $<
+	@$(XSIZE) -B $< | awk 'NR == 2 { printf "flash %d bytes (text+data, incl. the 8 KiB boot header), RAM %d bytes (data+bss)\n", $$1 + $$2, $$2 + $$3 }'
