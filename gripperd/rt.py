@@ -4,10 +4,24 @@ SCHED_FIFO, CPU affinity, mlockall, timer slack and /dev/cpu_dma_latency are app
 calling thread (the loop thread; call it after libzmq's context exists, so its I/O threads keep
 the normal policy and CPU set).  gc freeze/disable comes after warm-up (``freeze_gc``).  Without
 privileges the daemon still runs; ``degraded`` says so.
+
+Memory is locked with ``MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT`` (Linux >= 4.4): what is
+resident when ``harden`` runs (the design is computed by then and the heap it freed handed back
+with ``malloc_trim``) stays resident, and every page touched later is locked when it is first
+touched; the pages of numpy, scipy and control that the loop never touches are not brought in.
+Plain ``MCL_CURRENT | MCL_FUTURE`` faults in every mapped page (over 400 MiB for the design
+libraries).  A kernel without MCL_ONFAULT (EINVAL) gets the plain form, reported.  Before
+locking, the resident pages of the read-only file mappings (code, constants) of the libraries
+only the design uses (scipy, control, matplotlib, h5py: ``DESIGN_ONLY``) are dropped
+(``madvise(MADV_DONTNEED)``: read-only file pages come back from the page cache, unchanged, if
+anything touches them again, and are locked then).  ``memory()`` gives VmRSS, VmLck (with
+MCL_ONFAULT the size of the locked ranges, not what is resident) and VmHWM from
+/proc/self/status, and ``Locked`` (resident and locked) from /proc/self/smaps_rollup.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -16,7 +30,13 @@ import struct
 from dataclasses import dataclass, field
 
 PR_SET_TIMERSLACK = 29
-MCL_CURRENT, MCL_FUTURE = 1, 2
+MCL_CURRENT, MCL_FUTURE, MCL_ONFAULT = 1, 2, 4
+EINVAL = 22
+MADV_DONTNEED = 4
+DESIGN_ONLY = ("/scipy/", "/scipy.libs/", "/scipy_openblas", "/control/", "/matplotlib/",
+               "/matplotlib.libs/", "/h5py/", "/h5py.libs/", "/PIL/", "/pillow.libs/",
+               "/kiwisolver/", "/contourpy/", "/fontTools/")
+"""Path parts of the libraries the loop never runs (the design, plots, files)."""
 
 
 @dataclass
@@ -69,10 +89,8 @@ def harden(enabled: bool, priority: int, cpu: int | None, lock_memory: bool,
             h.results["cpu_affinity"] = f"failed: {exc.strerror}"
     if not lock_memory:
         h.results["mlockall"] = "skipped: rt.lock_memory = false"
-    elif libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
-        h.results["mlockall"] = "ok"
     else:
-        h.results["mlockall"] = f"failed: {_errno_text()} (LimitMEMLOCK?)"
+        h.results["mlockall"] = lock_all(libc)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         h.results["sched_fifo"] = f"ok: priority {priority}"
@@ -90,6 +108,68 @@ def harden(enabled: bool, priority: int, cpu: int | None, lock_memory: bool,
             h.results["cpu_dma_latency"] = f"failed: {exc.strerror}"
     h.results["gc_freeze"] = "pending: before the loop starts"
     return h
+
+
+def lock_all(libc: ctypes.CDLL | None = None) -> str:
+    """mlockall, pages locked as they are touched (see the module docstring); the outcome."""
+    libc = libc if libc is not None else _libc()
+    gc.collect()
+    with contextlib.suppress(AttributeError):  # glibc: free heap pages go back to the kernel
+        libc.malloc_trim(0)
+    dropped = drop_design_pages(libc)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) == 0:
+        m = memory()
+        return (f"ok: on fault, {m['Locked_kB'] / 1024:.0f} MiB resident and locked "
+                f"({dropped / 1024:.0f} MiB of design-library pages dropped first)")
+    if ctypes.get_errno() == EINVAL and libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        return f"ok: all mapped pages (no MCL_ONFAULT), {memory()['Locked_kB'] / 1024:.0f} MiB"
+    return f"failed: {_errno_text()} (LimitMEMLOCK?)"
+
+
+def drop_design_pages(libc: ctypes.CDLL | None = None, parts: tuple[str, ...] = DESIGN_ONLY
+                      ) -> int:
+    """Drop the resident pages of read-only file mappings whose path holds one of ``parts``
+    (before mlockall: locked pages cannot be dropped).  Returns the kB dropped (resident
+    before)."""
+    libc = libc if libc is not None else _libc()
+    madvise = libc.madvise
+    madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+    dropped = 0
+    region: tuple[int, int] | None = None
+    try:
+        with open("/proc/self/smaps") as f:
+            for line in f:
+                head = line.split(maxsplit=6)
+                if len(head) >= 5 and "-" in head[0] and not head[0].endswith(":"):
+                    region = None
+                    path = head[5].strip() if len(head) > 5 else ""
+                    if "w" not in head[1] and any(x in path for x in parts):
+                        lo, hi = (int(x, 16) for x in head[0].split("-"))
+                        region = (lo, hi)
+                elif region is not None and head and head[0] == "Rss:":
+                    rss = int(head[1])
+                    if rss and madvise(region[0], region[1] - region[0], MADV_DONTNEED) == 0:
+                        dropped += rss
+                    region = None
+    except OSError:
+        return 0
+    return dropped
+
+
+def memory(pid: int | str = "self") -> dict[str, int]:
+    """VmRSS, VmLck, VmHWM, VmSize (/proc/PID/status) and Locked (resident and locked,
+    /proc/PID/smaps_rollup) of a process, kB (-1 when unknown)."""
+    out = {f"{k}_kB": -1 for k in ("VmRSS", "VmLck", "VmHWM", "VmSize", "Locked")}
+    for name in ("status", "smaps_rollup"):
+        try:
+            with open(f"/proc/{pid}/{name}") as f:
+                for line in f:
+                    key = line.split(":", 1)[0]
+                    if f"{key}_kB" in out:
+                        out[f"{key}_kB"] = int(line.split()[1])
+        except (OSError, ValueError, IndexError):
+            pass
+    return out
 
 
 def freeze_gc(h: Hardening) -> None:
