@@ -277,6 +277,22 @@ def _value(parse: Callable[[str], float], text: str) -> float:
         raise UsageError(str(exc)) from None
 
 
+def _quantity(kind: str, words: str | list[str]) -> float:
+    """A force or a voltage from the command line's words (``10uN``, ``10 uN``, ``10e-6``);
+    a unit of the other kind gets a one-line error that says so."""
+    text = " ".join(words) if isinstance(words, list) else words
+    try:
+        return _UNITS[kind][0](text)
+    except ValueError as exc:
+        other = "voltage" if kind == "force" else "force"
+        try:
+            _UNITS[other][0](text)
+        except ValueError:
+            raise UsageError(str(exc)) from None
+        example = "10uN or 10e-6" if kind == "force" else "30V or 500mV"
+        raise UsageError(f"{text!r} is a {other}, not a {kind}: use e.g. {example}") from None
+
+
 _UNITS: dict[str, tuple[Callable[[str], float], Callable[[float], str]]] = {
     "force": (parse_force, format_force),
     "voltage": (parse_voltage, format_voltage),
@@ -293,7 +309,7 @@ def _table_command(command: Command) -> Callable[[argparse.Namespace], int]:
         what = command.name
         if command.cli is not None:
             parse, show = _UNITS[command.cli.unit]
-            value = _value(parse, getattr(args, command.cli.field))
+            value = _quantity(command.cli.unit, getattr(args, command.cli.field))
             fields[command.cli.field] = value
             what = f"{command.name} {show(value)}"
         payload = _payload(_request(args, command.name, **fields))
@@ -368,6 +384,18 @@ class MonitorView:
         self.bad_frames = 0
         self.last_bad = ""
 
+    def as_json(self) -> dict[str, Any]:
+        """The refresh as one object: the last status, the last block's means, the counts."""
+        b = self.block
+        block = None
+        if b is not None and b.size:
+            block = {"first_seq": int(b["seq"][0]), "samples": int(b.size),
+                     "force_meas_N": (_stats(b["force_meas_N"]) or (None,))[0],
+                     "force_est_N": (_stats(b["force_est_N"]) or (None,))[0]}
+        t = self.tracker
+        return {"status": self.status, "block": block, "received": t.received,
+                "lost": t.lost, "restarts": t.restarts, "bad_frames": self.bad_frames}
+
     def lines(self, idle_s: float, status_age_s: float | None) -> list[str]:
         out = [f"gripperd monitor  {self.endpoint}  (Ctrl-C to quit)"]
         s = self.status
@@ -406,7 +434,7 @@ class MonitorView:
 
 def cmd_monitor(args: argparse.Namespace) -> int:
     view = MonitorView(args.telemetry)
-    screen = Screen(sys.stdout, ansi=sys.stdout.isatty())
+    screen = Screen(sys.stdout, ansi=sys.stdout.isatty() and not args.json)
     refreshes = 0
     received = False
     try:
@@ -441,7 +469,11 @@ def cmd_monitor(args: argparse.Namespace) -> int:
                 received = received or msg is not None
                 if draw:
                     age = None if last_status is None else now - last_status
-                    screen.draw(view.lines(now - last_rx, age))
+                    if args.json:
+                        _print_json(view.as_json())
+                        sys.stdout.flush()
+                    else:
+                        screen.draw(view.lines(now - last_rx, age))
                     last_draw = now
                     refreshes += 1
     except KeyboardInterrupt:
@@ -451,6 +483,82 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     if not received:
         raise DaemonTimeout(f"no telemetry from gripperd at {args.telemetry} within "
                             f"{time.monotonic() - start:.1f} s: is it running?")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- wait, scope
+
+
+WAIT_READY_S = 30.0  # wait ready / recording: default limit (a daemon starts in ~3 s)
+WAIT_STATE_S = 10.0  # wait STATE: default limit
+
+
+def cmd_wait(args: argparse.Namespace) -> int:
+    """Until the daemon answers (``ready``), is in a state, or a background ``record`` has its
+    first sample (``recording FILE``: the recorder creates FILE then)."""
+    from gripperd.api import STATES, Gripper
+
+    what = args.what.upper()
+    if what not in (*STATES, "READY", "RECORDING"):
+        raise UsageError(f"wait for what? ready, recording FILE or a state ({', '.join(STATES)})"
+                         f", not {args.what!r}")
+    limit = args.timeout if args.timeout_given else (
+        WAIT_STATE_S if what in STATES else WAIT_READY_S)
+    deadline = time.monotonic() + limit
+    if what == "RECORDING":
+        if args.file is None:
+            raise UsageError("wait recording needs the recording's FILE.h5")
+        path = Path(args.file)
+        while not path.exists():
+            if time.monotonic() > deadline:
+                raise DaemonTimeout(f"no recording {str(path)!r} within {limit:g} s: is "
+                                    "'gripperctl record' running?")
+            time.sleep(0.02)
+        if args.json:
+            _print_json({"recording": str(path), "started": True})
+        else:
+            print(f"recording {path}: started")
+        return EXIT_OK
+    if args.file is not None:
+        raise UsageError(f"wait {args.what}: unexpected {args.file!r}")
+    with Gripper(args.endpoint, args.telemetry, timeout_s=min(1.0, limit),
+                 curve=_curve(args)) as g:
+        status = g.wait_ready(limit)
+        if what in STATES:
+            status = g.wait_for_state(what, max(0.0, deadline - time.monotonic()))
+    if args.json:
+        _print_json(dict(status.raw))
+    elif what == "READY":
+        print(f"ready: gripperd {status.version} at {args.endpoint} (state {status.state})")
+    else:
+        print(f"{status.state}: reached (force estimated {format_force(status.force_est_N)}, "
+              f"reference {format_force(status.reference_N)}, voltage "
+              f"{format_voltage(status.voltage_V)})")
+    return EXIT_OK
+
+
+def cmd_scope(args: argparse.Namespace) -> int:
+    from gripperd import scope
+
+    if scope.headless() and (args.seconds is None or args.save is None):
+        raise UsageError("no display for the scope (matplotlib backend "
+                         f"{scope.matplotlib.get_backend()}): give --seconds S and --save "
+                         "FILE.png to save a frame")
+    save = _writable(Path(args.save)) if args.save is not None else None
+    rate = 20000.0
+    with _client(args) as client:
+        reply = _payload(client.request("describe"))
+    if isinstance(reply.get("rate_Hz"), (int, float)) and reply["rate_Hz"] > 0:
+        rate = float(reply["rate_Hz"])
+    _, result = scope.run(args.telemetry, seconds=args.seconds, save=save,
+                          window_s=args.window, rate_Hz=rate, max_points=args.points,
+                          curve=_curve(args),
+                          telemetry_wait_s=max(TELEMETRY_WAIT_S, args.timeout))
+    if args.json:
+        _print_json(result.as_dict())
+    else:
+        print(f"scope: {result.samples} samples ({result.seconds:.2f} s of loop time), lost "
+              f"{result.lost}" + (f"; saved {', '.join(result.saved)}" if result.saved else ""))
     return EXIT_OK
 
 
@@ -522,6 +630,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     from gripperd import recording
 
     out = _writable(Path(args.out))
+    out.unlink(missing_ok=True)  # replaced: `gripperctl wait recording` waits for the new one
     with _client(args) as client:
         reply = _payload(client.request("describe"))
     try:
@@ -537,7 +646,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
     except zmq.ZMQError as exc:
         raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
-    progress = RecordProgress(sys.stdout, sys.stdout.isatty(), args.seconds, rate)
+    info = sys.stderr if args.json else sys.stdout  # --json: stdout holds the one object
+    progress = RecordProgress(info, info.isatty(), args.seconds, rate)
     with sub:
         try:
             block = _first_block(sub, args.telemetry, wait_s)
@@ -554,7 +664,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         cap = recording.Capture(writer, attrs["samples_expected"])
         if not progress.ansi:
             print(f"recording {args.seconds:g} s ({attrs['samples_expected']} samples at "
-                  f"{rate:g} Hz) from {args.telemetry} to {out}", flush=True)
+                  f"{rate:g} Hz) from {args.telemetry} to {out}", flush=True, file=info)
         complete = False
         try:
             try:
@@ -586,8 +696,13 @@ def cmd_record(args: argparse.Namespace) -> int:
         except recording.RecordingError as exc:
             raise CommandFailed(f"{exc}; kept {cap.received} samples in {out}, marked "
                                 "incomplete") from None
-    print(f"recorded {cap.covered / rate:g} s: {cap.received} samples at {rate:g} Hz, "
-          f"lost {cap.lost}, to {out}")
+    if args.json:
+        _print_json({"file": str(out), "seconds": cap.covered / rate, "samples": cap.received,
+                     "lost_samples": cap.lost, "gaps": writer.n_gaps, "rate_Hz": rate,
+                     "complete": True})
+    else:
+        print(f"recorded {cap.covered / rate:g} s: {cap.received} samples at {rate:g} Hz, "
+              f"lost {cap.lost}, to {out}")
     if cap.lost:
         lost = f"lost {_plural(cap.lost, 'sample')} in {_plural(writer.n_gaps, 'gap')}"
         if args.allow_gaps:
@@ -845,8 +960,9 @@ def _connection_options(p: argparse.ArgumentParser, suppress: bool) -> None:
     p.add_argument("--telemetry", default=default(None), metavar="ENDPOINT",
                    help=f"telemetry PUB socket (default: ${ENV_TELEMETRY} or the daemon's ipc "
                         "socket in its runtime directory)")
-    p.add_argument("--timeout", type=_positive_float, default=default(1.0), metavar="SECONDS",
-                   help="how long to wait for the daemon's answer (default: 1.0)")
+    p.add_argument("--timeout", type=_positive_float, default=default(None), metavar="SECONDS",
+                   help="how long to wait for the daemon's answer (default: 1.0; for 'wait': "
+                        "how long to wait in all)")
     p.add_argument("--curve-server-key", default=default(None), metavar="FILE",
                    help=f"tcp with CURVE: the daemon's public .key file (or ${ENV_CURVE_SERVER})")
     p.add_argument("--curve-client-key", default=default(None), metavar="FILE",
@@ -875,13 +991,46 @@ def build_parser() -> argparse.ArgumentParser:
         p = add(command.name.replace("_", "-"),
                 custom.get(command.name) or _table_command(command), command.help)
         if command.cli is not None:
-            p.add_argument(command.cli.field, metavar=command.cli.metavar, help=command.cli.help)
+            p.add_argument(command.cli.field, metavar=command.cli.metavar, nargs="+",
+                           help=command.cli.help + " (a space before the unit is fine)")
         p.add_argument("--json", action="store_true",
                        help="one JSON object on stdout (the daemon's reply)")
     p = add("monitor", cmd_monitor,
             "live view of state, forces, voltage and loop health from the telemetry socket")
     p.add_argument("--count", type=_positive_int, default=None, metavar="N",
                    help="stop after N refreshes (for scripts; exit status 4 if nothing arrived)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per refresh on stdout (JSON lines): status, block, "
+                        "counts")
+    p = add("wait", cmd_wait,
+            "wait until the daemon answers (ready), is in a state (e.g. GRIP), or a 'record' "
+            "started in the background has its first sample (recording FILE)")
+    p.add_argument("what", metavar="ready|STATE|recording",
+                   help="ready, recording, or a state: IDLE TARE APPROACH GRIP RELEASE ESTOP "
+                        "FAULT")
+    p.add_argument("file", nargs="?", default=None, metavar="FILE.h5",
+                   help="for 'recording': the file 'gripperctl record --out' writes")
+    p.epilog = (f"--timeout S: how long to wait in all (default: {WAIT_READY_S:g} s for ready "
+                f"and recording, {WAIT_STATE_S:g} s for a state).  Exit status 4 when the "
+                "daemon never answers, 1 when the state is not reached (or it latched in "
+                "ESTOP/FAULT).")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object on stdout (the status at that moment)")
+    p = add("scope", cmd_scope,
+            "live plot of measured, estimated and reference force and the voltage over a "
+            "rolling window, state changes marked (space/p: pause, s: save a PNG)")
+    p.add_argument("--window", type=_positive_float, default=2.0, metavar="S",
+                   help="seconds of loop time shown (default: 2)")
+    p.add_argument("--seconds", type=_positive_float, default=None, metavar="S",
+                   help="stop after S seconds of loop time (default: until the window closes)")
+    p.add_argument("--save", default=None, metavar="FILE.png",
+                   help="save the last frame there (and name the frames saved with 's' after "
+                        "it); without a display, with --seconds, the headless scope")
+    p.add_argument("--points", type=_positive_int, default=2000, metavar="N",
+                   help="points drawn per trace (min/max envelope; the window keeps every "
+                        "sample; default: 2000)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object on stdout at the end (samples, lost, saved frames)")
     p = add("record", cmd_record,
             "record S seconds of telemetry (every field of every sample, SI units) into an HDF5 "
             "file with the daemon's configuration and gains")
@@ -893,6 +1042,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how long to record, in seconds of the daemon's loop time")
     p.add_argument("--out", required=True, metavar="FILE.h5",
                    help="the HDF5 file to write (replaced if it exists)")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object on stdout at the end (file, samples, lost); progress "
+                        "on stderr")
     p.add_argument("--allow-gaps", action="store_true",
                    help="exit 0 even if samples were lost (they are still reported and stored)")
     p.add_argument("--telemetry-timeout", type=_positive_float, default=None, metavar="SECONDS",
@@ -946,6 +1098,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         command = args.command
         args.endpoint = client_command_endpoint(args.endpoint)
         args.telemetry = client_telemetry_endpoint(args.telemetry)
+        args.timeout_given = args.timeout is not None
+        if args.timeout is None:
+            args.timeout = 1.0
         return args.func(args)
     except SystemExit as exc:  # --help, --version
         if exc.code is None or isinstance(exc.code, int):
