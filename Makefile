@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean install-service
+.PHONY: demo test lint bench clean install-service schemas
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,6 +21,10 @@ lint: $(STAMP)
 
 test: $(STAMP) lint firmware-check
 	$(BIN)/python -m pytest
+
+# the JSON Schemas in docs/ (protocol and configuration), generated from the pydantic models
+schemas: $(STAMP)
+	$(BIN)/gripperd schemas
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py

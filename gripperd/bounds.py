@@ -52,6 +52,13 @@ SPEC_BOUNDS: tuple[Bound, ...] = (
 
 BY_FIGURE: dict[str, Bound] = {b.figure: b for b in SPEC_BOUNDS}
 
+NOISE_FREE_BOUNDS: dict[str, Bound] = {
+    "overshoot_pct": Bound("overshoot_pct", "overshoot", 0.1, "max", 1.0, "%"),
+}
+"""Tighter bounds for a step without noise (the design report's figures, the noise-free tests):
+the 2 % of the table leaves room for the modes the sensor noise excites; without noise the
+design holds 0.1 %.  Figures not named here keep their ``SPEC_BOUNDS`` bound."""
+
 EXCEPTIONS: dict[str, dict[str, Bound]] = {
     # the mismatch table judges the offset-free design on what integral action can promise
     # whatever the mismatch: the settling bound is 8 ms (a plant 30 % weaker needs more volts)

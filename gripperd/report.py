@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from gripperd.bounds import BY_FIGURE, NOISE_FREE_BOUNDS
 from gripperd.config import Config
 from gripperd.design import Design
 from gripperd.physics import FTG100
@@ -88,6 +89,16 @@ def _stages_text(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _bound(figure: str) -> str:
+    """The bound of a noise-free figure (gripperd/bounds.py), and the table's with noise when
+    that one differs."""
+    table = BY_FIGURE[figure]
+    free = NOISE_FREE_BOUNDS.get(figure)
+    if free is None:
+        return table.text()
+    return f"noise-free {free.text()}; with the paper's noise {table.text()}"
+
+
 def format_design(r: dict[str, Any]) -> str:
     """The human-readable report."""
     p, cl = r["physics"], r["closed_loop"]
@@ -126,8 +137,8 @@ def format_design(r: dict[str, Any]) -> str:
         f"  (raw {r['measurement_std_N'] * 1e6:.4f} uN: optimum noise reduction"
         f" {r['noise_reduction_optimum_pct']:.1f} %)",
         "closed loop, 10 uN step on the design model (noise-free)",
-        f"  t95              {cl['t95_ms']:.2f} ms   (bound 6 ms)",
-        f"  overshoot        {cl['overshoot_pct']:.4f} %   (bound 0.1 %)",
-        f"  peak |dV|        {cl['v_dev_peak_V']:.2f} V   (bound 10 V)",
+        f"  t95              {cl['t95_ms']:.2f} ms   ({_bound('t95_ms')})",
+        f"  overshoot        {cl['overshoot_pct']:.4f} %   ({_bound('overshoot_pct')})",
+        f"  peak |dV|        {cl['v_dev_peak_V']:.2f} V   ({_bound('v_dev_peak_V')})",
     ]
     return "\n".join(lines)
