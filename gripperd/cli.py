@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from gripperd import __version__
 from gripperd.config import DEFAULT_CONFIG, ENV_CONFIG, Config, ConfigError, load_config
@@ -32,9 +33,23 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{message} (see '{self.prog} --help')")
 
 
+def _json_safe(value: Any) -> Any:
+    """Strict JSON: a non-finite float becomes null (JSON has no NaN or Infinity); numpy
+    scalars and arrays become numbers and lists."""
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
+        value = value.tolist()
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
 def _emit(obj: dict, as_json: bool, text: str) -> None:
     if as_json:
-        json.dump(obj, sys.stdout, allow_nan=True)
+        json.dump(_json_safe(obj), sys.stdout, allow_nan=False)
         sys.stdout.write("\n")
     else:
         print(text)

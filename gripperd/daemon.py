@@ -365,9 +365,10 @@ class Daemon:
                       rate_Hz=cfg.loop.rate_Hz, **self.hardening.results)
         if self.hardening.degraded:
             self.log.warning("DEGRADED real time: some hardening failed or was skipped; "
-                             "expect late ticks", **{k: v for k, v in
-                                                     self.hardening.results.items()
-                                                     if not v.startswith("ok")})
+                             "expect late ticks (expected on a kernel without PREEMPT_RT or "
+                             "without the service's capabilities: docs/bench-setup.md)",
+                             **{k: v for k, v in self.hardening.results.items()
+                                if not v.startswith("ok")})
         engine, chunk = self.engine, cfg.api.poll_every_ticks
         status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz / chunk))
         deadline = None if max_seconds is None else time.monotonic() + max_seconds

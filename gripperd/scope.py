@@ -32,7 +32,7 @@ STATE_COLOURS = ("0.5", "tab:cyan", "tab:olive", "tab:green", "tab:purple", "tab
                  "darkred")
 TRACES = (  # column, colour, width, style, label
     ("force_meas_N", "0.6", 0.6, "-", "measured (sensor)"),
-    ("force_ifm_N", "tab:green", 1.0, "-", "interferometer"),
+    ("force_ifm_N", "tab:green", 0.8, "-", "interferometer"),
     ("force_est_N", "tab:blue", 1.3, "-", "estimated (Kalman)"),
     ("reference_N", "k", 1.1, "--", "reference"),
 )
@@ -124,8 +124,9 @@ class Scope:
         self.fig, (self.ax_f, self.ax_v) = plt.subplots(
             2, 1, sharex=True, figsize=(11, 6.5), height_ratios=[3, 2], layout="constrained")
         self.lines = {}
-        for col, colour, lw, ls, label in TRACES:
-            (self.lines[col],) = self.ax_f.plot([], [], color=colour, lw=lw, ls=ls, label=label)
+        for z, (col, colour, lw, ls, label) in enumerate(TRACES):  # later ones on top
+            (self.lines[col],) = self.ax_f.plot([], [], color=colour, lw=lw, ls=ls, label=label,
+                                                zorder=2 + z)
         (self.lines["voltage_cmd_V"],) = self.ax_v.plot([], [], color="tab:red", lw=1.0,
                                                          label="commanded voltage")
         self.ax_f.set_ylabel("force [\u00b5N]")
@@ -171,13 +172,13 @@ class Scope:
             m.remove()
         self._markers = []
         self.events = [e for e in self.events if e[0] >= t0]
-        for te, code in self.events:
+        for k, (te, code) in enumerate(self.events):
             colour = STATE_COLOURS[code] if 0 <= code < len(STATES) else "k"
             name = STATES[code] if 0 <= code < len(STATES) else "?"
             for ax in (self.ax_f, self.ax_v):
                 self._markers.append(ax.axvline(te, color=colour, lw=1.0, ls=":"))
             self._markers.append(self.ax_f.annotate(
-                name, (te, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12),
+                name, (te, 1.0), xycoords=("data", "axes fraction"), xytext=(3, -12 - 11 * (k % 2)),
                 textcoords="offset points", fontsize=8, color=colour))
         self.ax_f.set_xlim(t0, t_end)
         for ax in (self.ax_f, self.ax_v):

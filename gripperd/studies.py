@@ -20,6 +20,8 @@ The table runs the same 10 µN step (the `step` scenario) for both designs under
 
 from __future__ import annotations
 
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -63,17 +65,26 @@ def _mismatched(cfg: Config, sim: dict[str, Any]) -> Config:
     return cfg.model_copy(update={"sim": cfg.sim.model_copy(update=sim)})
 
 
+def _progress(study: str, i: int, n: int, case: str, t0: float, done: str) -> None:
+    """One line per case on stderr (stdout holds only the result)."""
+    print(f"gripperd simulate {study}: {i}/{n} {case}: {done} ({time.monotonic() - t0:.0f} s)",
+          file=sys.stderr, flush=True)
+
+
 def study_robustness(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
     designs = {"paper": cfg, "offset_free": offset_free(cfg)}
     rows = []
     ticks = 0
-    for name, sim in MISMATCHES:
+    t0 = time.monotonic()
+    for i, (name, sim) in enumerate(MISMATCHES, start=1):
         row: dict[str, Any] = {"case": name}
         for label, base in designs.items():
             s = run_scenario("step", _mismatched(base, sim), seed=seed).summary
             ticks += s["ticks"]
             row[label] = {k: s[k] for k in FIGURES}
         rows.append(row)
+        _progress("robustness", i, len(MISMATCHES), name, t0, ", ".join(
+            f"{label} {row[label]['force_error_mean_N'] * 1e6:+.3f} uN" for label in designs))
     bounds = bounds_for("robustness")
     for row in rows:
         row["offset_free_misses"] = misses(row["offset_free"], bounds)
@@ -151,7 +162,8 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
     from drivers.sim import SimRig
 
     rows = []
-    for d in BALLS_M:
+    t0 = time.monotonic()
+    for i, d in enumerate(BALLS_M, start=1):
         row: dict[str, Any] = {"ball_diameter_m": d}
         ball = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"ball_diameter_m": d})})
         row["contact_voltage_V"] = SimRig(ball, noise_profile="none").contact_voltage_V
@@ -165,6 +177,9 @@ def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioRes
         row["scheduled_misses"] = misses(row["scheduled"])
         row["scheduled_meets"] = not row["scheduled_misses"]
         rows.append(row)
+        _progress("sweep", i, len(BALLS_M), f"ball {d * 1e6:.0f} um", t0,
+                  "scheduled meets every bound" if row["scheduled_meets"] else
+                  "scheduled misses " + ", ".join(row["scheduled_misses"]))
     counts = pass_counts(r["scheduled"] for r in rows)
     summary = {"rows": rows, "seed": seed, "scheduled_pass": counts,
                "all_scheduled_met": counts["pass_all"] == counts["n"]}
