@@ -42,6 +42,10 @@ class BenchRig(Rig):
     def link_stats(self) -> dict[str, int] | None:
         return self.daq.stats.as_dict() if self.daq is not None else None
 
+    def on_wait(self, hook: Callable[[float], None] | None) -> None:
+        if self.daq is not None:
+            self.daq.wait_hook = hook
+
     def close(self) -> None:
         """0 V, HV disarmed, stream stopped, ports closed."""
         self.amplifier.disable()

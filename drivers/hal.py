@@ -8,6 +8,7 @@ simulated rig implement them; the loop never knows which it has.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -106,6 +107,12 @@ class Rig:
         """Counters of the link to the device (CRC errors, resyncs, lost samples, ...), or None
         for a rig without one (the simulated rig)."""
         return None
+
+    def on_wait(self, hook: Callable[[float], None] | None) -> None:
+        """Have ``hook(waited_s)`` called every few milliseconds while the clock waits for a
+        device that sends nothing (a stall), so that the caller's housekeeping (commands, the
+        systemd watchdog) goes on in its one thread; rigs whose clock never waits on a device
+        ignore it."""
 
     def close(self) -> None:
         """Leave the hardware safe: 0 V, amplifier disabled."""

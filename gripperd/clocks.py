@@ -10,11 +10,24 @@ real time (the simulated plant, ``n`` samples per wait, n > 1 after a skip).
 from __future__ import annotations
 
 import time
+from bisect import bisect_left
 from collections.abc import Callable
+from itertools import accumulate
+
+QUANTILES = (0.5, 0.99, 0.999)
+"""The quantiles ``Histogram.refresh`` keeps (``cached_s``): what status and stats report."""
 
 
 class Histogram:
-    """Fixed-bin counts of a duration in nanoseconds: no allocation when adding."""
+    """Fixed-bin counts of a duration in nanoseconds: no allocation when adding.
+
+    ``quantile_s`` scans the bins (O(bins): for tests, reports and the end of a run).  The
+    daemon never calls it between ticks: ``refresh(max_bins)`` advances an incremental scan by
+    at most ``max_bins`` bins and, when a pass over all bins is complete, stores the quantiles of
+    ``QUANTILES`` in ``cached`` (read in O(1) by ``cached_s``/``cached_summary``).  The counts
+    move while a pass runs, so a cached figure is that of the counts during the last pass
+    (within one bin and the few samples added meanwhile).
+    """
 
     def __init__(self, bin_ns: int = 500, bins: int = 4000):
         self.bin_ns = bin_ns
@@ -23,6 +36,13 @@ class Histogram:
         self.n = 0
         self.max_ns = 0
         self.total_ns = 0
+        self.cached: list[float] = [float("nan")] * len(QUANTILES)
+        self.passes = 0  # completed refresh passes
+        self._scan_i = 0
+        self._scan_acc = 0
+        self._scan_q = 0
+        self._scan_need: list[float] = [0.0] * len(QUANTILES)
+        self._scan_found: list[float] = [float("nan")] * len(QUANTILES)
 
     def add(self, ns: int) -> None:
         i = ns // self.bin_ns
@@ -31,6 +51,11 @@ class Histogram:
         self.total_ns += ns
         if ns > self.max_ns:
             self.max_ns = ns
+
+    def _edge_s(self, i: int) -> float:
+        if i == self.last:  # overflow bin: the only figure known is the maximum
+            return self.max_ns * 1e-9
+        return min((i + 1) * self.bin_ns, self.max_ns) * 1e-9
 
     def quantile_s(self, q: float) -> float:
         """Upper edge of the bin holding quantile q, in seconds (nan when empty)."""
@@ -41,17 +66,62 @@ class Histogram:
         for i, c in enumerate(self.counts):
             acc += c
             if acc >= need:
-                if i == self.last:  # overflow bin: the only figure known is the maximum
-                    return self.max_ns * 1e-9
-                return min((i + 1) * self.bin_ns, self.max_ns) * 1e-9
+                return self._edge_s(i)
         return self.max_ns * 1e-9
 
+    def refresh(self, max_bins: int) -> bool:
+        """Advance the incremental quantile scan by at most ``max_bins`` bins; True when a pass
+        completed and ``cached`` was updated (bounded work: the daemon calls it between
+        ticks)."""
+        i = self._scan_i
+        if i == 0:  # a new pass: the targets of this pass
+            n = self.n
+            if n == 0:
+                self.cached = [float("nan")] * len(QUANTILES)
+                return True
+            self._scan_need = [q * n for q in QUANTILES]
+            self._scan_acc = 0
+            self._scan_q = 0
+        counts, need, found = self.counts, self._scan_need, self._scan_found
+        acc, qi, nq = self._scan_acc, self._scan_q, len(QUANTILES)
+        end = min(len(counts), i + max_bins)
+        seg = list(accumulate(counts[i:end], initial=acc))  # C speed; seg[j + 1]: to bin i + j
+        while qi < nq:
+            j = bisect_left(seg, need[qi], 1)
+            if j == len(seg):
+                break
+            found[qi] = self._edge_s(i + j - 1)
+            qi += 1
+        acc, i = seg[-1], end
+        if qi == nq or i >= len(counts):
+            for j in range(qi, nq):  # counts moved under the scan: the maximum is all we know
+                found[j] = self.max_ns * 1e-9
+            self.cached = list(found)
+            self.passes += 1
+            self._scan_i = 0
+            return True
+        self._scan_i, self._scan_acc, self._scan_q = i, acc, qi
+        return False
+
+    def cached_s(self, q: float) -> float:
+        """The quantile ``q`` (one of ``QUANTILES``) of the last completed ``refresh`` pass."""
+        return self.cached[QUANTILES.index(q)]
+
     def summary(self) -> dict[str, float | int]:
+        """Exact quantiles (scans the bins)."""
+        return self._summary(self.quantile_s(0.5), self.quantile_s(0.99),
+                             self.quantile_s(0.999))
+
+    def cached_summary(self) -> dict[str, float | int]:
+        """As ``summary`` with the quantiles of the last ``refresh`` pass: O(1)."""
+        return self._summary(*self.cached)
+
+    def _summary(self, p50: float, p99: float, p999: float) -> dict[str, float | int]:
         return {
             "n": self.n,
-            "p50_s": self.quantile_s(0.5),
-            "p99_s": self.quantile_s(0.99),
-            "p999_s": self.quantile_s(0.999),
+            "p50_s": p50,
+            "p99_s": p99,
+            "p999_s": p999,
             "max_s": self.max_ns * 1e-9,
             "mean_s": self.total_ns / self.n * 1e-9 if self.n else float("nan"),
         }
@@ -60,6 +130,8 @@ class Histogram:
         for i in range(len(self.counts)):
             self.counts[i] = 0
         self.n = self.max_ns = self.total_ns = 0
+        self._scan_i = 0
+        self.cached = [float("nan")] * len(QUANTILES)
 
 
 class HostClock:

@@ -2,13 +2,25 @@
 
 One Python thread does everything (docs/architecture.md, "One thread"): the loop runs
 ``poll_every_ticks`` ticks at a time; between two chunks, inside the same tick's slack, it polls
-the ROUTER socket without blocking (``Poller.poll(0)``, at most ``max_commands_per_poll``
-requests), publishes the status topic when due, and renders the supervisor's events as log
-lines.  Telemetry blocks leave from the engine's hand-off with a copying, non-blocking
-single-frame send.  libzmq's own I/O threads are created before the loop thread is made
-real-time, so they keep the normal policy.
+the ROUTER socket without blocking (``Poller.poll(0)``) and serves requests until
+``api.command_budget_s`` of the loop's time is spent (at most ``max_commands_per_poll``; the rest
+wait in the socket's queue for the next chunk, in order), publishes the status topic when due
+and renders the supervisor's events as log lines.  What a client can cost is bounded
+(docs/protocol.md, "Limits"): a message above ``api.max_message_bytes`` is dropped by libzmq
+before Python sees it (``ZMQ_MAXMSGSIZE``), nesting is refused before the JSON parser, each
+client (ROUTER identity) has a token-bucket rate (``rate_limited`` beyond it), status and stats
+are O(1) (the histograms' quantiles are refreshed a few bins per chunk boundary, never scanned
+for a reply), constant replies (describe, version, limits) are encoded once, and log lines a
+client can cause are rate limited.  Telemetry blocks leave from the engine's hand-off with a
+copying, non-blocking single-frame send.  libzmq's own I/O threads are created before the loop
+thread is made real-time, so they keep the normal policy.
 
-SIGTERM and SIGINT ramp the actuator to 0 V (RELEASE) and exit 0.
+When the device clock waits for a DAQ that sends nothing, the driver calls back every few
+milliseconds (``Rig.on_wait``): the daemon then pings the systemd watchdog and serves commands
+from inside the wait, so a stalled device never silences the service (status says
+``DAQ_STALLED``, then FAULT once the driver's stall timeout has passed).
+
+SIGTERM, SIGINT and SIGHUP ramp the actuator to 0 V (RELEASE), clean up and exit 0.
 """
 
 from __future__ import annotations
@@ -26,6 +38,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import zmq
+from zmq.utils.monitor import recv_monitor_message
 
 from drivers.bench import build_rig
 from drivers.hal import Rig
@@ -33,29 +46,59 @@ from gripperd import __version__, log
 from gripperd.clocks import Histogram, HostClock
 from gripperd.commands import BY_NAME
 from gripperd.config import Config, ConfigError
-from gripperd.endpoints import default_command_endpoint, default_telemetry_endpoint
+from gripperd.endpoints import (
+    UnsafePath,
+    check_private_dir,
+    check_socket_dir,
+    check_socket_path,
+    default_command_endpoint,
+    default_telemetry_endpoint,
+    fallback_runtime_dir,
+)
 from gripperd.engine import LoopEngine
 from gripperd.messages import (
+    MAX_REQUEST_BYTES,
+    TOPIC_STATUS,
     ProtocolError,
-    encode_status,
+    _clean,
     encode_telemetry,
     parse_request,
     reply_error,
     reply_ok,
+    reply_prefix,
+    request_id_of,
 )
 from gripperd.report import design_report
 from gripperd.rt import Hardening, freeze_gc, harden
+from gripperd.safety import Fault
 from gripperd.sdnotify import Notifier
 from gripperd.security import KeyError_, LoopAuthenticator, load_secret, make_curve_server
 from gripperd.supervisor import CommandError, State, Supervisor
 from gripperd.telemetry import BASE_FIELDS, field_names
 
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
+REFRESH_BINS = 128
+"""Histogram bins scanned per chunk boundary for the cached quantiles (~6 us)."""
+CONSTANT_REPLIES = ("describe", "version", "limits")
+"""Queries whose payload never changes while the daemon runs: encoded once."""
+STALL_ALARM_S = 0.01
+"""The device clock waiting this long for a sample raises the DAQ_STALLED alarm."""
+LINK_WINDOW_S = 1.0
+"""The DAQ link-health alarm judges the lost samples of this last span."""
+MAX_CLIENTS = 1024
+"""Per-client rate buckets kept; beyond, the oldest is forgotten."""
 
 
 def _num(x: float) -> float | None:
     """JSON has no NaN: a non-finite figure is reported as null."""
     return x if x == x and x not in (float("inf"), float("-inf")) else None
+
+
+def _json(obj: dict[str, Any]) -> bytes:
+    try:
+        return json.dumps(obj, allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_clean(obj)).encode()
 
 
 def _endpoint_path(endpoint: str) -> Path | None:
@@ -78,9 +121,62 @@ class Counters:
     commands: int = 0
     refused: int = 0
     bad_requests: int = 0
+    rate_limited: int = 0
+    deferred: int = 0  # chunk boundaries that left requests queued (the budget was spent)
     telemetry_blocks: int = 0
+    # blocks the PUB socket refused: libzmq drops at a subscriber's high-water mark silently,
+    # so this counts only what the daemon can see (docs/protocol.md, "Telemetry")
     telemetry_dropped: int = 0
+    telemetry_subscribers: int = 0  # connected now (the PUB socket's monitor events)
     status_sent: int = 0
+    log_lines_suppressed: int = 0
+
+
+class ClientLimits:
+    """Per-client token buckets (one per ROUTER identity): ``burst`` requests, refilled at
+    ``rate_Hz``.  A client whose refused requests within one ``abuse_s`` window reach
+    ``rate_Hz * abuse_s`` (it kept sending at twice its rate or more) is *abusive*.  At most
+    ``max_clients`` buckets are kept (insertion order: the oldest is forgotten first)."""
+
+    def __init__(self, rate_Hz: float, burst: int, abuse_s: float,
+                 max_clients: int = MAX_CLIENTS):
+        self.rate = rate_Hz
+        self.burst = float(burst)
+        self.abuse_s = abuse_s
+        self.abuse_count = rate_Hz * abuse_s
+        self.max_clients = max_clients
+        # identity -> [tokens, at, window start, refused in window]
+        self._b: dict[bytes, list[float]] = {}
+        self.last_refusal = -1e18
+        self.abusive = 0  # windows judged abusive, all clients
+
+    def allow(self, ident: bytes, now: float) -> bool:
+        b = self._b.get(ident)
+        if b is None:
+            if len(self._b) >= self.max_clients:
+                del self._b[next(iter(self._b))]
+            b = self._b[ident] = [self.burst, now, now, 0.0]
+        tokens = b[0] + (now - b[1]) * self.rate
+        b[0] = tokens if tokens < self.burst else self.burst
+        b[1] = now
+        if now - b[2] >= self.abuse_s:
+            b[2], b[3] = now, 0.0
+        if b[0] >= 1.0:
+            b[0] -= 1.0
+            return True
+        b[3] += 1.0
+        self.last_refusal = now
+        if b[3] >= self.abuse_count:
+            b[3] = -1e18  # once per window
+            self.abusive += 1
+        return False
+
+    def limiting(self, now: float) -> bool:
+        """A client was refused within the last ``abuse_s``."""
+        return now - self.last_refusal < self.abuse_s
+
+    def __len__(self) -> int:
+        return len(self._b)
 
 
 class Daemon:
@@ -103,6 +199,20 @@ class Daemon:
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
         self.started_at = dt.datetime.now(dt.UTC).isoformat()
         self._describe = self._build_describe()
+        self._constant: dict[str, bytes] = {}  # cmd -> its payload's JSON, encoded once
+        api0 = cfg.api
+        self.limits = ClientLimits(api0.client_rate_Hz, api0.client_burst, api0.command_abuse_s)
+        self._abuse_seen = 0
+        self._budget_ns = round(api0.command_budget_s * 1e9)
+        self.log_throttle = log.Throttle(per_s=5.0, burst=20)
+        self._next_log_summary = 0.0
+        self._hists: list[Histogram] = [self.compute, self.housekeeping]
+        if clock is not None:
+            self._hists.append(clock.lateness)
+        self._refresh_i = 0
+        self.stalled_s = 0.0  # how long the device clock has been waiting for a sample
+        self._link_prev: tuple[float, int, int] | None = None  # (t, ticks, lost samples)
+        self.link_loss = 0.0  # lost fraction of the last LINK_WINDOW_S
         self.stop_requested = False
         self.hardening = Hardening()
         self._hardening_json: bytes | None = None
@@ -133,21 +243,44 @@ class Daemon:
             sock.setsockopt(zmq.LINGER, 0)
         self.router.setsockopt(zmq.ROUTER_MANDATORY, 0)
         self.router.setsockopt(zmq.RCVHWM, 100)
+        # a bigger message drops its peer inside libzmq: never received, copied or parsed here
+        self.router.setsockopt(zmq.MAXMSGSIZE, max(api.max_message_bytes, MAX_REQUEST_BYTES))
         self.pub.setsockopt(zmq.SNDHWM, cfg.api.telemetry_hwm)
         self._refuse_if_running(self.cmd_endpoint)
         self._bind(self.router, self.cmd_endpoint)
         self._bind(self.pub, self.tlm_endpoint)
+        # what can be known of the subscribers: their connections (libzmq's monitor, an inproc
+        # socket read between ticks, no thread); their losses are seen only by themselves
+        self._pub_monitor = self.pub.get_monitor_socket(zmq.EVENT_ACCEPTED
+                                                        | zmq.EVENT_DISCONNECTED)
         self.poller = zmq.Poller()
         self.poller.register(self.router, zmq.POLLIN)
         if self.auth is not None:
             self.poller.register(self.auth.zap_socket, zmq.POLLIN)
 
     # ------------------------------------------------------------------ sockets
+    def _check_ipc(self, endpoint: str) -> bool:
+        """The directory of an ipc endpoint is safe to bind in (created 0700 when it is the
+        fallback runtime directory in /tmp); returns whether a socket of ours is already there.
+        ConfigError (one line) otherwise."""
+        path = _endpoint_path(endpoint)
+        if path is None:
+            return False
+        try:
+            if path.parent == fallback_runtime_dir():
+                check_private_dir(path.parent, create=True)
+            else:
+                check_socket_dir(path.parent)
+            return check_socket_path(path)
+        except UnsafePath as exc:
+            self.ctx.destroy(0)
+            raise ConfigError(str(exc)) from None
+
     def _refuse_if_running(self, endpoint: str) -> None:
         """A socket file left by a dead daemon is replaced; one a live daemon answers on is not
         (two loops on one rig must never both command it)."""
-        path = _endpoint_path(endpoint)
-        if path is None or not path.exists():
+        self._check_ipc(self.tlm_endpoint)
+        if not self._check_ipc(endpoint):
             return
         probe = self.ctx.socket(zmq.DEALER)
         probe.setsockopt(zmq.LINGER, 0)
@@ -165,8 +298,8 @@ class Daemon:
         path = _endpoint_path(endpoint)
         if path is not None:
             path.parent.mkdir(mode=0o750, parents=True, exist_ok=True)
-            if path.exists():
-                path.unlink()  # a stale socket of a dead daemon
+            if self._check_ipc(endpoint):
+                path.unlink()  # a stale socket of a dead daemon (ours: checked)
         try:
             sock.bind(endpoint)
         except zmq.ZMQError as exc:
@@ -182,6 +315,8 @@ class Daemon:
             self.counters.telemetry_dropped += 1
 
     def _poll_commands(self) -> None:
+        """Serve requests until the budget of this chunk boundary is spent; the rest stay
+        queued (ROUTER fair-queues its clients, each client's requests stay in order)."""
         ready = self.poller.poll(0)
         if not ready:
             return
@@ -189,36 +324,76 @@ class Daemon:
         if auth is not None and any(sock is auth.zap_socket for sock, _ in ready):
             auth.handle_ready()
             while auth.denials:
-                self.log.warning("CURVE handshake refused", reason=auth.denials.pop())
+                reason = auth.denials.pop()
+                if self._log_ok("curve_denied"):
+                    self.log.warning("CURVE handshake refused", reason=reason)
+        now = time.monotonic_ns
+        t_end = now() + self._budget_ns
+        router = self.router
         for _ in range(self.cfg.api.max_commands_per_poll):
             try:
-                frames = self.router.recv_multipart(zmq.NOBLOCK, copy=True)
+                frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
             except zmq.Again:
                 return
-            reply = self._handle(frames[-1])
-            envelope = frames[:-1]
+            reply = self._handle(frames[-1], frames[0])
             with contextlib.suppress(zmq.ZMQError):
-                self.router.send_multipart([*envelope, reply], zmq.NOBLOCK)
+                router.send_multipart([*frames[:-1], reply], zmq.NOBLOCK)
+            if now() >= t_end:
+                break
+        if router.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+            self.counters.deferred += 1
 
-    def _handle(self, raw: bytes) -> bytes:
+    def _log_ok(self, kind: str) -> bool:
+        if self.log_throttle.allow(kind, time.monotonic()):
+            return True
+        self.counters.log_lines_suppressed += 1
+        return False
+
+    def _handle(self, raw: bytes, ident: bytes = b"") -> bytes:
         self.counters.commands += 1
+        if not self.limits.allow(ident, time.monotonic()):
+            self.counters.rate_limited += 1
+            return reply_error(request_id_of(raw), "rate_limited",
+                               f"more than {self.cfg.api.client_rate_Hz:g} requests/s from "
+                               f"this client (burst {self.cfg.api.client_burst}): slow down")
         try:
             req = parse_request(raw)
         except ProtocolError as exc:
             self.counters.bad_requests += 1
             return reply_error(exc.request_id, exc.code, str(exc))
-        command = BY_NAME[req.cmd]
+        name = req.cmd
+        if name == "status":  # the most frequent request: its JSON built like the topic's
+            return reply_prefix(req.id) + self._status_json(self.status())[1:]
+        body = self._constant.get(name)
+        if body is not None:
+            return reply_prefix(req.id) + body[1:]
+        command = BY_NAME[name]
         try:
             payload = command.run(self, req)
         except CommandError as exc:
             self.counters.refused += 1
-            self.log.warning("command refused", cmd=req.cmd, code=exc.code, message=str(exc))
+            if self._log_ok("refused"):
+                self.log.warning("command refused", cmd=name, code=exc.code, message=str(exc))
             return reply_error(req.id, exc.code, str(exc))
         if payload is not None:
+            if name in CONSTANT_REPLIES:
+                self._constant[name] = body = _json(payload)
+                return reply_prefix(req.id) + body[1:]
             return reply_ok(req.id, **payload)
-        self.log.info("command", cmd=req.cmd, id=req.id, **{
-            k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
+        if self._log_ok("command"):
+            self.log.info("command", cmd=name, id=req.id, **{
+                k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
         return reply_ok(req.id, state=State(self.sup.state).name)
+
+    def _housekeep_logs(self) -> None:
+        """Once a second: one line for the log lines suppressed by the throttle."""
+        t = time.monotonic()
+        if t < self._next_log_summary:
+            return
+        self._next_log_summary = t + 1.0
+        gone = self.log_throttle.take_suppressed()
+        if gone:
+            self.log.warning("log lines suppressed (rate limit)", **gone)
 
     # ------------------------------------------------------------------ reports
     def describe(self) -> dict[str, Any]:
@@ -226,7 +401,12 @@ class Daemon:
         return self._describe
 
     def stats_reply(self, reset: bool) -> dict[str, Any]:
-        """The ``stats`` reply; with ``reset``, the histograms and counters start afresh."""
+        """The ``stats`` reply; with ``reset``, the histograms and counters start afresh (only
+        when ``api.allow_stats_reset``: the loop-health record is evidence, not any client's to
+        wipe)."""
+        if reset and not self.cfg.api.allow_stats_reset:
+            raise CommandError("not_allowed", "stats reset=true is disabled on this daemon "
+                               "(api.allow_stats_reset = false)")
         reply = self.stats()
         if reset:
             self.reset_stats()
@@ -260,13 +440,25 @@ class Daemon:
             "late_ticks": late,
             "missed_deadlines": self.clock.missed if self.clock is not None else 0,
             "consecutive_late": self.engine.consecutive_late,
-            "lateness_p99_s": _num(lat.quantile_s(0.99)) if lat else None,
+            "lateness_p99_s": _num(lat.cached_s(0.99)) if lat else None,
             "lateness_max_s": lat.max_ns * 1e-9 if lat else None,
-            "compute_p50_s": _num(self.compute.quantile_s(0.5)),
-            "compute_p99_s": _num(self.compute.quantile_s(0.99)),
+            "compute_p50_s": _num(self.compute.cached_s(0.5)),
+            "compute_p99_s": _num(self.compute.cached_s(0.99)),
             "compute_max_s": self.compute.max_ns * 1e-9,
+            "stalled_s": self.stalled_s,
             "degraded": self.hardening.degraded,
         }
+
+    def alarms(self) -> list[str]:
+        """Conditions an operator should see that are not (yet) a FAULT."""
+        out = []
+        if self.stalled_s >= STALL_ALARM_S:
+            out.append("DAQ_STALLED")
+        if self.link_loss > self.cfg.api.link_loss_alarm:
+            out.append("DAQ_LINK")
+        if self.limits.limiting(time.monotonic()):
+            out.append("COMMAND_ABUSE")
+        return out
 
     def status(self, loop: dict[str, Any] | None = None) -> dict[str, Any]:
         sup = self.sup
@@ -287,37 +479,44 @@ class Daemon:
             "voltage_V": sup.v_cmd,
             "amplifier_enabled": self.rig.amplifier.enabled,
             "loop": loop if loop is not None else self.loop_health(),
+            "alarms": self.alarms(),
+            "link_loss": self.link_loss,
             "hardening": self.hardening.results,
             "version": __version__,
         }
 
     def stats(self) -> dict[str, Any]:
-        lat = self.clock.lateness.summary() if self.clock is not None else {}
+        lat = self.clock.lateness.cached_summary() if self.clock is not None else {}
         return {
             "lateness": lat,
-            "compute": self.compute.summary(),
-            "housekeeping": self.housekeeping.summary(),
+            "compute": self.compute.cached_summary(),
+            "housekeeping": self.housekeeping.cached_summary(),
             "counters": vars(self.counters) | {
                 "driver_errors": self.engine.driver_errors,
                 "curve_accepted": self.auth.accepted if self.auth else 0,
                 "curve_denied": self.auth.denied if self.auth else 0,
                 "safety_clamped": self.sup.clamped,
                 "safety_slewed": self.sup.slewed,
+                "clients": len(self.limits),
+                "abusive_windows": self.limits.abusive,
             },
             "loop": self.loop_health(),
             # the bench DAQ's link: CRC errors, resyncs, lost samples, delay (device clock)
             "daq": self.rig.link_stats(),
         }
 
-    def _encode_status_fast(self, status: dict[str, Any]) -> bytes:
-        """The status frame with the hardening report's JSON cached (it changes only at start):
-        the JSON of the rest is what one chunk boundary can afford (~15 us)."""
+    def _status_json(self, status: dict[str, Any]) -> bytes:
+        """The status object's JSON with the hardening report's JSON cached (it changes only at
+        start): what one chunk boundary can afford (~15 us)."""
         hard = status.pop("hardening")
         if self._hardening_json is None or self._hardening_src != hard:
             self._hardening_src = dict(hard)
             self._hardening_json = json.dumps(hard).encode()
-        frame = encode_status(status)
-        return frame[:-1] + b', "hardening": ' + self._hardening_json + b"}"
+        return _json(status)[:-1] + b', "hardening": ' + self._hardening_json + b"}"
+
+    def _encode_status_fast(self, status: dict[str, Any]) -> bytes:
+        """The STS frame of the telemetry socket."""
+        return TOPIC_STATUS + self._status_json(status)
 
     def _notify_status(self) -> str:
         """The one-line STATUS= for systemd: state and loop health."""
@@ -328,12 +527,65 @@ class Daemon:
 
     def reset_stats(self) -> None:
         """Start the loop-health histograms and late-tick counts afresh (benchmarks)."""
-        for h in (self.compute, self.housekeeping):
+        for h in self._hists:
             h.reset()
         if self.clock is not None:
-            self.clock.lateness.reset()
             self.clock.missed = 0
         self.engine.late_ticks = 0
+
+    def _refresh_quantiles(self) -> None:
+        """A few bins of one histogram's quantile scan (round robin): bounded work."""
+        hists = self._hists
+        if hists[self._refresh_i].refresh(REFRESH_BINS):
+            self._refresh_i = (self._refresh_i + 1) % len(hists)
+
+    def _check_link(self) -> None:
+        """The DAQ link's lost-sample fraction over the last LINK_WINDOW_S (the DAQ_LINK
+        alarm); nothing for a rig without a link."""
+        t = time.monotonic()
+        prev = self._link_prev
+        if prev is not None and t - prev[0] < LINK_WINDOW_S:
+            return
+        st = self.rig.link_stats()
+        if st is None:
+            self._link_prev = (t, 0, 0)
+            return
+        lost = int(st.get("lost_samples", 0))
+        ticks = self.engine.ticks
+        if prev is not None:
+            d_lost, d_ticks = lost - prev[2], ticks - prev[1]
+            self.link_loss = d_lost / (d_lost + d_ticks) if d_lost + d_ticks > 0 else 0.0
+        self._link_prev = (t, ticks, lost)
+
+    def _count_subscribers(self) -> None:
+        mon, c = self._pub_monitor, self.counters
+        for _ in range(64):
+            try:
+                event = recv_monitor_message(mon, zmq.NOBLOCK)["event"]
+            except zmq.Again:
+                return
+            if event == zmq.EVENT_ACCEPTED:
+                c.telemetry_subscribers += 1
+            elif event == zmq.EVENT_DISCONNECTED:
+                c.telemetry_subscribers = max(0, c.telemetry_subscribers - 1)
+
+    def _check_abuse(self) -> None:
+        if self.limits.abusive == self._abuse_seen:
+            return
+        self._abuse_seen = self.limits.abusive
+        if self._log_ok("abuse"):
+            self.log.warning("a client keeps sending above its rate limit",
+                             rate_Hz=self.cfg.api.client_rate_Hz,
+                             fault=self.cfg.api.command_abuse_fault)
+        if self.cfg.api.command_abuse_fault:
+            self.sup.fail(Fault.COMMAND_ABUSE)
+
+    def _while_waiting(self, waited_s: float) -> None:
+        """Called by the device clock every few ms while it waits for a sample that does not
+        come (a stalled DAQ): the watchdog and the command socket are served from here."""
+        self.stalled_s = waited_s
+        self.notifier.watchdog_if_due(time.monotonic_ns())
+        self._poll_commands()
 
     def _drain_events(self, limit: int = 1) -> None:
         """Render up to ``limit`` supervisor events as log lines (~50 us each: one per chunk
@@ -354,10 +606,10 @@ class Daemon:
         self.stop_requested = True
 
     def serve(self, max_seconds: float | None = None) -> int:
-        """Run until SIGTERM/SIGINT (or ``max_seconds``); returns the exit status."""
+        """Run until SIGTERM/SIGINT/SIGHUP (or ``max_seconds``); returns the exit status."""
         cfg = self.cfg
-        signal.signal(signal.SIGTERM, self.request_stop)
-        signal.signal(signal.SIGINT, self.request_stop)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, self.request_stop)
         self.hardening = harden(cfg.rt.enabled, cfg.rt.priority, cfg.rt.cpu, cfg.rt.lock_memory,
                                 cfg.rt.dma_latency)
         self.log.info("start", version=__version__, rig=self.rig.name,
@@ -384,10 +636,12 @@ class Daemon:
         self.log.info("gc", gc_freeze=self.hardening.results["gc_freeze"])
         if self.clock is not None:
             self.clock.start()
+        self.rig.on_wait(self._while_waiting)
         try:
             while True:
                 engine.run(chunk, compute=self.compute)
                 t0 = now()
+                self.stalled_s = 0.0
                 chunks += 1
                 if chunks == 1:  # the loop runs: READY=1, before the first watchdog ping
                     notifier.ready(self._notify_status())
@@ -407,6 +661,13 @@ class Daemon:
                         self.pub.send(self._encode_status_fast(pending), zmq.NOBLOCK)
                         self.counters.status_sent += 1
                     pending = None
+                if phase == 3 % status_every:
+                    self._check_link()
+                    self._count_subscribers()
+                    self._check_abuse()
+                    self._housekeep_logs()
+                elif phase > 2 or status_every < 4:
+                    self._refresh_quantiles()
                 if self.sup.events:
                     self._drain_events()
                     notifier.status(self._notify_status())
@@ -429,6 +690,7 @@ class Daemon:
 
     def shutdown(self) -> None:
         """0 V, amplifier off, last telemetry out, sockets closed."""
+        self.rig.on_wait(None)
         with contextlib.suppress(Exception):
             self.rig.amplifier.write_voltage(0.0)
         with contextlib.suppress(Exception):
@@ -436,6 +698,11 @@ class Daemon:
         with contextlib.suppress(Exception):
             self.engine.flush()
         self._drain_events(limit=len(self.sup.events))
+        self._next_log_summary = 0.0
+        self._housekeep_logs()
+        for h in self._hists:  # exact figures for the last line
+            while not h.refresh(len(h.counts)):
+                pass
         self.log.info("stopped", **self.loop_health())
         self.hardening.close()
         self.notifier.close()
@@ -447,5 +714,8 @@ class Daemon:
         if self.auth is not None:
             self.auth.stop()
         self.router.close(0)
+        with contextlib.suppress(zmq.ZMQError):
+            self.pub.disable_monitor()
+        self._pub_monitor.close(0)
         self.pub.close(0)
         self.ctx.term()

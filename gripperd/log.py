@@ -70,3 +70,37 @@ def configure(level: str = "info", stream: TextIO | None = None) -> None:
 
 def get(name: str = "gripperd") -> structlog.typing.FilteringBoundLogger:
     return structlog.get_logger(name)
+
+
+class Throttle:
+    """Bounds the log lines one kind of event may write: ``burst`` lines, then ``per_s`` a
+    second; the rest are counted and reported in one line by the caller (``take_suppressed``).
+
+    For the lines a client can cause (a command, a refused command, a refused CURVE handshake):
+    a flood of them must not become a flood of log lines (disk, journald, the loop's time).
+    ``now`` is seconds on any monotonic clock; nothing here reads the time.
+    """
+
+    def __init__(self, per_s: float = 5.0, burst: int = 20, max_keys: int = 256):
+        self.per_s = per_s
+        self.burst = float(burst)
+        self.max_keys = max_keys
+        self._tokens: dict[str, tuple[float, float]] = {}  # key -> (tokens, at)
+        self.suppressed: dict[str, int] = {}
+
+    def allow(self, key: str, now: float) -> bool:
+        """True when a line of kind ``key`` may be written now; otherwise it is counted."""
+        tokens, at = self._tokens.get(key, (self.burst, now))
+        tokens = min(self.burst, tokens + (now - at) * self.per_s)
+        if tokens >= 1.0:
+            if key in self._tokens or len(self._tokens) < self.max_keys:
+                self._tokens[key] = (tokens - 1.0, now)
+            return True
+        self._tokens[key] = (tokens, now)
+        self.suppressed[key] = self.suppressed.get(key, 0) + 1
+        return False
+
+    def take_suppressed(self) -> dict[str, int]:
+        """The lines suppressed since the last call, per kind (and forget them)."""
+        out, self.suppressed = self.suppressed, {}
+        return out

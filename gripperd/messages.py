@@ -13,6 +13,7 @@ Telemetry (PUB socket): single-frame messages that start with a 4-byte topic:
 from __future__ import annotations
 
 import json
+import re
 import struct
 from typing import Annotated, Any, Union
 
@@ -47,26 +48,22 @@ MAX_DEPTH = 8
 """Deepest nesting a request may have (a valid one has depth 1)."""
 
 
+_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+_NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
+_STEP = bytes.maketrans(b"[]{}", b"\x01\xff\x01\xff")  # +1 / -1 as int8
+
+
 def _too_deep(raw: bytes) -> bool:
-    """More than ``MAX_DEPTH`` open brackets at once, counted outside strings (no recursion)."""
-    depth, in_str, esc = 0, False, False
-    for b in raw:
-        if in_str:
-            if esc:
-                esc = False
-            elif b == 0x5C:  # backslash
-                esc = True
-            elif b == 0x22:
-                in_str = False
-        elif b == 0x22:
-            in_str = True
-        elif b in (0x5B, 0x7B):
-            depth += 1
-            if depth > MAX_DEPTH:
-                return True
-        elif b in (0x5D, 0x7D):
-            depth -= 1
-    return False
+    """More than ``MAX_DEPTH`` open brackets at once, counted outside strings: no recursion and
+    no per-byte Python loop (regex, translate and a cumulative sum, each in C), so a 4 kB
+    request full of brackets costs a few microseconds, not the loop's slack."""
+    if raw.count(b"[") + raw.count(b"{") <= MAX_DEPTH:  # the usual case: nothing to count
+        return False
+    brackets = _STRING.sub(b"", raw).translate(None, _NOT_BRACKET)
+    if len(brackets) <= MAX_DEPTH:
+        return False
+    steps = np.frombuffer(brackets.translate(_STEP), dtype=np.int8)
+    return int(np.cumsum(steps, dtype=np.int32).max()) > MAX_DEPTH
 
 
 def parse_request(raw: bytes) -> Any:
@@ -112,8 +109,33 @@ def _clean(value: Any) -> Any:
 
 
 def reply_ok(request_id: RequestId, **payload: Any) -> bytes:
-    return json.dumps(_clean({"v": PROTOCOL_VERSION, "id": request_id, "ok": True, **payload})
-                      ).encode()
+    obj = {"v": PROTOCOL_VERSION, "id": request_id, "ok": True, **payload}
+    try:  # a payload that holds no NaN pays no cleaning pass (the loop thread answers)
+        return json.dumps(obj, allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_clean(obj)).encode()
+
+
+def reply_prefix(request_id: RequestId) -> bytes:
+    """The start of a success reply, to be followed by a pre-encoded payload: ``reply_prefix(id)
+    + body[1:]`` where ``body`` is the payload's JSON object (``{...}``, not empty)."""
+    return (b'{"v": 1, "id": ' + json.dumps(request_id).encode() + b', "ok": true, ')
+
+
+def request_id_of(raw: bytes) -> RequestId:
+    """The ``id`` of a request that will not be served (rate limited): the cheapest look that is
+    still safe (size and depth checked first); None when it cannot be read."""
+    if len(raw) > MAX_REQUEST_BYTES or _too_deep(raw):
+        return None
+    try:
+        obj = json.loads(raw)
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    rid = obj.get("id") if isinstance(obj, dict) else None
+    if isinstance(rid, bool) or not isinstance(rid, (int, str)) or (
+            isinstance(rid, str) and len(rid) > 128):
+        return None
+    return rid
 
 
 def reply_error(request_id: RequestId, code: str, message: str) -> bytes:

@@ -28,14 +28,22 @@ are still read by ``read``, ``read_gaps`` and ``gripperctl plot``/``export``.
 A recording of S seconds covers the ``round(S * rate)`` ticks that start with the first sample
 received: ``samples`` holds those that arrived, ``gaps`` the ones that did not, so
 ``samples_written + lost_samples == samples_expected`` in a complete file.
+
+A full disk never reaches HDF5: before each chunk the writer checks the free space of the file's
+file system and, when less than the chunk plus a margin (``MIN_FREE_BYTES``) is left, closes the
+file as it stands (readable, ``complete`` 0, every chunk written so far) and raises ``DiskFull``
+naming the file and the space left.  A write that fails anyway (ENOSPC, EFBIG, EDQUOT) gets the
+same treatment instead of a cryptic HDF5 error.
 """
 
 from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import errno
 import json
 import math
+import shutil
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +74,26 @@ _UNITS = {"_s": "s", "_V": "V", "_N": "N", "_Hz": "Hz"}
 
 class RecordingError(Exception):
     """A recording cannot be made or read; the message says why."""
+
+
+class DiskFull(RecordingError):
+    """The file system of the recording is (nearly) full: the file was closed as it stood."""
+
+
+MIN_FREE_BYTES = 256 * 1024
+"""Free space kept beyond the next chunk: what closing the file cleanly may need."""
+
+
+def free_bytes(path: Path) -> int:
+    """Free bytes for this user on the file system holding the file ``path``."""
+    return shutil.disk_usage(path.parent).free
+
+
+def free_bytes_text(n: int) -> str:
+    for unit, size in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}"
+    return f"{n} bytes"
 
 
 class SequenceError(RecordingError):
@@ -188,7 +216,9 @@ class RecordingWriter:
         names = self.dtype.names or ()
         if TIME not in names:
             raise RecordingError(f"a recording needs a '{TIME}' column, not only {names}")
-        self._file: h5py.File | None = h5py.File(self.path, "w")
+        self._file: h5py.File | None = None
+        self._check_space(self.chunk_rows * self.dtype.itemsize)  # before the file exists
+        self._file = h5py.File(self.path, "w", track_order=True)  # columns in telemetry order
         f = self._file
         try:
             self._columns = _create_columns(f, names, self.chunk_rows)
@@ -264,9 +294,39 @@ class RecordingWriter:
             self._file.close()
             self._file = None
 
+    def _check_space(self, need: int) -> None:
+        free = free_bytes(self.path)
+        if free < need + MIN_FREE_BYTES:
+            self._disk_full(f"{free_bytes_text(free)} free")
+
+    def _disk_full(self, why: str) -> None:
+        """Close the file as it stands (readable, incomplete) and raise DiskFull."""
+        f, self._file = self._file, None
+        if f is not None:
+            with contextlib.suppress(Exception):
+                f.attrs["complete"] = np.int8(0)
+                f.flush()
+            with contextlib.suppress(Exception):
+                f.close()
+        self._pending, self._pending_rows = [], 0
+        raise DiskFull(f"{self.path}: disk full ({why} on {self.path.parent})")
+
     def _write(self, n: int) -> None:
         if n <= 0:
             return
+        if self._file is None:
+            raise RecordingError(f"{self.path} is closed")
+        self._check_space(n * self.dtype.itemsize)
+        try:
+            self._write_rows(n)
+        except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
+            code = getattr(exc, "errno", None)
+            if code in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT) or "space" in str(exc):
+                self._disk_full(f"{free_bytes_text(free_bytes(self.path))} free, "
+                                f"{errno.errorcode.get(code or 0, 'write failed')}")
+            raise
+
+    def _write_rows(self, n: int) -> None:
         data = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
         end = self.written + n
         for name, ds in self._columns.items():
@@ -278,12 +338,20 @@ class RecordingWriter:
         self._pending_rows = int(rest.size)
 
     def _sync(self) -> None:
-        assert self._file is not None
+        if self._file is None:
+            raise RecordingError(f"{self.path} is closed")
         a = self._file.attrs
-        a["samples_written"] = self.written
-        a["lost_samples"] = self.lost
-        a["gap_count"] = self.n_gaps
-        self._file.flush()
+        try:
+            a["samples_written"] = self.written
+            a["lost_samples"] = self.lost
+            a["gap_count"] = self.n_gaps
+            self._file.flush()
+        except (OSError, RuntimeError) as exc:
+            code = getattr(exc, "errno", None)
+            if code in (errno.ENOSPC, errno.EFBIG, errno.EDQUOT) or "space" in str(exc):
+                self._disk_full(f"{free_bytes_text(free_bytes(self.path))} free, "
+                                f"{errno.errorcode.get(code or 0, 'flush failed')}")
+            raise
 
     def __enter__(self) -> RecordingWriter:
         return self
