@@ -52,10 +52,16 @@ $(BUILD)/bench/isr_cost: tests/isr_cost.c tests/fake_board.c tests/fake_board.h 
 	@mkdir -p $(@D)
 	$(CC) $(CSTD) $(INC) -Itests -O2 -g -o $@ tests/isr_cost.c tests/fake_board.c $(CORE)
 
+# instructions per call of each scenario's wrapper (inclusive), from callgrind's own report
 isr-cost: $(BUILD)/bench/isr_cost
 	valgrind --tool=callgrind --callgrind-out-file=$(BUILD)/bench/callgrind.out \
-	  --toggle-collect=daq_isr $(BUILD)/bench/isr_cost > /dev/null 2> $(BUILD)/bench/valgrind.log
-	$(BUILD)/bench/isr_cost --report $(BUILD)/bench/callgrind.out
+	  $(BUILD)/bench/isr_cost > /dev/null 2> $(BUILD)/bench/valgrind.log
+	callgrind_annotate --inclusive=yes --threshold=100 $(BUILD)/bench/callgrind.out \
+	  > $(BUILD)/bench/annotate.txt
+	@awk '/isr_cost.c:isr_[a-z]+ \[/ { gsub(",", "", $$1); match($$0, /isr_[a-z]+ \[/); \
+	  name = substr($$0, RSTART, RLENGTH - 2); n = (name ~ /idle|typical/) ? 10000 : 200; \
+	  printf "%-12s %7.0f instructions per ISR (x86-64, -O2, %d calls)\n", name, $$1 / n, n }' \
+	  $(BUILD)/bench/annotate.txt
 
 clean:
 	rm -rf $(BUILD)

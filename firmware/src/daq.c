@@ -225,6 +225,7 @@ static void cmd_start(daq_t *d) {
     d->host_progress = k - 1u;
     d->out_tail = d->out_head; /* forget queued outputs (the ISR is masked) */
     d->applied_tag = k - 1u;   /* ... and the echo: tags before the stream are stale */
+    d->last_queued = k - 1u;
     d->echo_valid = false;
     d->blk_n = 0;
     d->blk_drop = false;
@@ -282,8 +283,10 @@ static void handle_output(daq_t *d, const daq_frame_t *f) {
     for (uint16_t i = 0; i < f->n; i++) {
         uint32_t tag = f->idx + i;
         uint32_t head = d->out_head;
-        if (idx_le(tag, d->applied_tag) || head - d->out_tail >= DAQ_OUT_RING) {
-            d->main_late++; /* not newer than the last applied output, or no room: late */
+        /* the queue stays in tag order (the ISR's search relies on it): a tag not newer than
+         * the last queued one (so than the last applied), or no room, is late */
+        if (idx_le(tag, d->last_queued) || head - d->out_tail >= DAQ_OUT_RING) {
+            d->main_late++;
             d->main_carry |= DAQ_F_OUTPUT_LATE;
             continue;
         }
@@ -292,6 +295,7 @@ static void handle_output(daq_t *d, const daq_frame_t *f) {
         o->code = daq_get_i16(f->payload + 2u * i);
         board_barrier();
         d->out_head = head + 1u;
+        d->last_queued = tag;
     }
     if (f->n) progress_to(d, f->idx + f->n - 1u);
 }
@@ -459,23 +463,27 @@ int16_t daq_isr_output(daq_t *d) {
     uint32_t s = d->counter - 1u; /* the slot [s, s+1) of the latest sample */
     if (d->streaming && !daq_idx_before(s, d->stream_first)) {
         uint32_t delay = d->output_delay, tail = d->out_tail, head = d->out_head;
-        daq_output_t cand = {0, 0};
-        bool have = false;
-        while (tail != head) {
-            daq_output_t o = d->outs[tail & OUT_MASK];
-            if (daq_idx_before(s, o.tag + delay)) break; /* not due yet */
-            tail++;
-            bool stale = idx_le(o.tag, d->applied_tag);
-            if (stale || have) { /* not newer than the last applied, or superseded */
-                d->isr_late = d->isr_late + 1u;
-                d->isr_flags |= DAQ_F_OUTPUT_LATE;
-                if (stale) continue;
-            }
-            cand = o;
-            have = true;
+        /* The queue is in tag order, so the due outputs are a prefix of it: find its length
+         * by bisection (a bounded ISR however many arrived late at once). */
+        uint32_t lo = 0, hi = head - tail;
+        while (lo < hi) {
+            uint32_t mid = lo + (hi - lo + 1u) / 2u;
+            if (daq_idx_before(s, d->outs[(tail + mid - 1u) & OUT_MASK].tag + delay))
+                hi = mid - 1u; /* the mid-th is not due yet */
+            else
+                lo = mid;
         }
-        board_barrier();
-        d->out_tail = tail;
+        daq_output_t cand = {0, 0};
+        bool have = lo > 0;
+        if (have) {
+            cand = d->outs[(tail + lo - 1u) & OUT_MASK]; /* the newest due */
+            if (lo > 1u) { /* the older due ones are superseded */
+                d->isr_late = d->isr_late + (lo - 1u);
+                d->isr_flags |= DAQ_F_OUTPUT_LATE;
+            }
+            board_barrier();
+            d->out_tail = tail + lo;
+        }
         if (have) {
             if (daq_idx_before(cand.tag + delay, s)) { /* it missed its slot: applied now */
                 d->isr_late = d->isr_late + 1u;

@@ -121,6 +121,7 @@ typedef struct {
     /* -- main-owned */
     volatile uint32_t last_rx_us; /* read by the ISR's watchdog */
     volatile uint32_t host_progress;
+    uint32_t last_queued; /* tag of the newest output queued (the queue is in tag order) */
     uint32_t status_done;
     uint32_t next_status_us, next_heartbeat_us;
     uint16_t tx_seq;
