@@ -2,38 +2,27 @@
 
 Starts the daemon (host clock, 20 kHz real time), tares, records 0.5 s of telemetry while it
 grips the ball at 10 µN, releases, stops the daemon with SIGTERM, then prints the closed-loop
-figures measured from the recording, the loop's health, and the path of the plot.  Every
-process it starts is stopped before it returns, whatever happens.
+figures measured from the recording, the loop's health, and the path of the plot (the whole
+record and, beside it, the step's first 15 ms with t95 and overshoot).  It drives the daemon
+through the Python API (gripperd.api), as a notebook would.  Every process it starts is
+stopped before it returns, whatever happens.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-from gripperd.client import Client, DaemonError, DaemonTimeout
+from gripperd.api import Gripper, Samples
+from gripperd.client import ClientError
 from gripperd.config import CONFIG_DIR
 
 OUT = Path("out")
 RECORD_S = 0.5
-
-
-def _wait_for(pred, limit_s: float, what: str) -> None:
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > limit_s:
-            raise RuntimeError(f"demo: {what} not reached within {limit_s:g} s")
-        time.sleep(0.01)
-
-
-def _gripperctl(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gripperd.ctl", *args]
 
 
 def main() -> int:
@@ -47,59 +36,61 @@ def main() -> int:
                         f'command_endpoint = "{cmd_ep}"\ntelemetry_endpoint = "{tlm_ep}"\n')
     env = dict(os.environ, GRIPPERD_ENDPOINT=cmd_ep, GRIPPERD_TELEMETRY=tlm_ep)
     log_path = OUT / "demo-daemon.log"
-    procs: list[subprocess.Popen] = []
+    daemon: subprocess.Popen | None = None
     print("gripperd demo: the daemon on the simulated rig, 20 kHz on the host clock")
     try:
         with open(log_path, "w") as log:
             daemon = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "run", "--config",
                                        str(cfg_file)], stdout=log, stderr=log, env=env)
-        procs.append(daemon)
-        sock = run_dir / "command.sock"
-        _wait_for(lambda: sock.exists() or daemon.poll() is not None, 30.0, "daemon start")
-        if daemon.poll() is not None:
-            raise RuntimeError(f"demo: the daemon exited at start; see {log_path}")
-        client = Client(cmd_ep, timeout_s=2.0)
-        client.request("tare")
-        _wait_for(lambda: client.request("status")["tared"], 5.0, "tare")
-        print("  tared; recording 0.5 s of telemetry while gripping at 10 uN ...")
-        rec = subprocess.Popen(_gripperctl("record", "--seconds", str(RECORD_S), "--out",
-                                           str(h5)),
-                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True)
-        procs.append(rec)
-        # the recorder creates its file on the first telemetry block: then the step is inside
-        _wait_for(lambda: h5.exists() or rec.poll() is not None, 30.0, "recording start")
-        time.sleep(0.03)
-        client.request("grip", force_N=10e-6)
-        _, rec_err = rec.communicate(timeout=30)
-        if rec.returncode != 0:
-            raise RuntimeError(f"demo: recording failed: {rec_err.strip()}")
-        stats = client.request("stats")
-        client.request("release")
-        _wait_for(lambda: client.request("status")["state"] == "IDLE", 5.0, "release")
-        client.close()
+        with Gripper(cmd_ep, tlm_ep, timeout_s=2.0) as g:
+            try:
+                g.wait_ready(30.0)
+            except ClientError:
+                if daemon.poll() is not None:
+                    raise RuntimeError(f"the daemon exited at start; see {log_path}") from None
+                raise
+            g.tare(wait=True)
+            print(f"  tared; recording {RECORD_S:g} s of telemetry while gripping at 10 uN ...")
+            rec = g.recorder(RECORD_S, out=h5).start()  # the first block is in: the step too
+            g.grip(10e-6)
+            samples = rec.wait()
+            stats = g.stats()
+            g.release(wait=True)
         daemon.send_signal(signal.SIGTERM)
         daemon.wait(timeout=10)
         print(f"  released; daemon stopped (exit {daemon.returncode})")
-        plot = subprocess.run(_gripperctl("plot", str(h5), "--out", str(png), "--json"),
-                              env=env, capture_output=True, text=True, timeout=120)
-        if plot.returncode != 0:
-            raise RuntimeError(f"demo: plot failed: {plot.stderr.strip()}")
-        figures = json.loads(plot.stdout)["closed_loop"]
+        figures = _plot(samples, png)
         _report(figures, stats, h5, png, log_path)
-        return 0 if daemon.returncode == 0 else 1
-    except (RuntimeError, DaemonError, DaemonTimeout, subprocess.TimeoutExpired) as exc:
+        return 0 if daemon.returncode == 0 and samples.lost == 0 else 1
+    except (RuntimeError, ClientError, subprocess.TimeoutExpired) as exc:
         print(f"gripperd demo: error: {exc}", file=sys.stderr)
         return 1
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait()
+        if daemon is not None and daemon.poll() is None:
+            daemon.send_signal(signal.SIGTERM)
+            try:
+                daemon.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                daemon.kill()
+                daemon.wait()
+
+
+def _plot(samples: Samples, png: Path) -> dict:
+    """The figure of the recording with the step panel; the grip's closed-loop figures."""
+    from gripperd.plots import plot_grip
+    from gripperd.recording import operating_voltage_V
+
+    table = samples.step_figures()
+    if len(table.rows) != 1:
+        raise RuntimeError(f"the recording holds {len(table.rows)} reference changes, not the "
+                           f"grip's one: {'; '.join(table.notes)}")
+    data = samples.copy()
+    data["t_s"] -= data["t_s"][0]
+    rows = [{**table.rows[0], "start_s": table.rows[0]["start_s"] - samples["t_s"][0]}]
+    plot_grip(data, png, title="make demo: a 10 \u00b5N grip on the simulated rig (20 kHz, "
+              "host clock)", operating_voltage_V=operating_voltage_V(samples.attrs) or 60.0,
+              steps=rows)
+    return rows[0]
 
 
 def _report(f: dict, stats: dict, h5: Path, png: Path, log_path: Path) -> None:

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -344,26 +343,14 @@ class DaemonDriver:
         self.client.request(cmd, **args)
 
     def _next(self) -> np.ndarray:
-        from gripperd.client import DaemonTimeout
-        from gripperd.messages import ProtocolError
+        from gripperd.api import next_block  # the Python API's reader (DaemonTimeout)
 
-        deadline = time.monotonic() + self.wait_s
-        while (remaining := deadline - time.monotonic()) > 0:
-            try:
-                msg = self.sub.recv(remaining)
-            except ProtocolError:
-                continue  # its samples show up as a gap
-            if msg is None or msg[0] != "telemetry" or not msg[1].size:
-                continue
-            block = msg[1]
-            self.tracker.update(block["seq"])
-            if self.tracker.restarts:
-                raise ExperimentError("the daemon restarted during the experiment")
-            self._blocks.append(block)
-            self._last = int(block["seq"][-1])
-            return block
-        raise DaemonTimeout(f"no telemetry from gripperd at {self.sub.endpoint} for "
-                            f"{self.wait_s:g} s")
+        block = next_block(self.sub, self.wait_s, self.tracker)
+        if self.tracker.restarts:
+            raise ExperimentError("the daemon restarted during the experiment")
+        self._blocks.append(block)
+        self._last = int(block["seq"][-1])
+        return block
 
     def last_seq(self) -> int:
         if self._last < 0:
