@@ -492,3 +492,72 @@ def test_telemetry_stopping_mid_recording_exits_4_and_keeps_the_file(
                      "marked incomplete\n")
     data, attrs = recording.read(h5)
     assert data.size == 1000 and attrs["complete"] is False
+
+
+# ----------------------------------------------------------------------------- a full disk
+
+
+def _full_after(calls: int, free_then: int = 100 * 1024) -> Callable[[Path], int]:
+    """free_bytes that reports plenty for the first ``calls`` checks, then ``free_then``."""
+    seen = [0]
+
+    def free(path: Path) -> int:
+        seen[0] += 1
+        return 10 << 30 if seen[0] <= calls else free_then
+
+    return free
+
+
+def _check_full_disk_outcome(code: int, err: str, out: Path, rows: int) -> None:
+    assert code == ctl.EXIT_FAILURE, err
+    assert err.count("\n") == 1 and str(out) in err and "disk full" in err, err
+    assert "free" in err and "Traceback" not in err
+    data, attrs = recording.read(out)  # readable, with every chunk written before the disk filled
+    assert data.size == rows and attrs["samples_written"] == rows
+    assert not attrs["complete"]
+
+
+def test_a_full_disk_stops_the_recording_in_one_line_and_keeps_a_readable_file(
+        sim: tuple[Config, np.ndarray, dict[str, Any]], rig: Callable[..., Any], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Row 8: on a full file system `gripperctl record` died in a cryptic HDF5 RuntimeError and
+    then a segfault.  The writer now checks the free space before each chunk."""
+    _, samples, _ = sim
+    fake, pub = rig(blocks_of(samples[:N]))
+    monkeypatch.setattr(recording, "free_bytes", _full_after(3))  # open + 2 chunks
+    out = tmp_path / "full.h5"
+    code, _, err = run(record(fake, pub, out), capsys)
+    _check_full_disk_outcome(code, err, out, 2 * recording.chunk_rows(20000.0))
+    assert "100.0 KiB free" in err
+
+
+def test_a_write_failing_with_enospc_is_reported_the_same_way(
+        sim: tuple[Config, np.ndarray, dict[str, Any]], rig: Callable[..., Any], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Row 8, the fake of the brief: the writer itself raises ENOSPC (the space check passed)."""
+    import errno
+
+    _, samples, _ = sim
+    fake, pub = rig(blocks_of(samples[:N]))
+    rows = 3 * recording.chunk_rows(20000.0)
+    real = h5py.Dataset.__setitem__
+
+    def failing(self: h5py.Dataset, key: Any, value: Any) -> None:
+        if isinstance(key, slice) and (key.start or 0) >= rows:  # the 4th chunk's rows
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(self, key, value)
+
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", failing)
+    out = tmp_path / "enospc.h5"
+    code, _, err = run(record(fake, pub, out), capsys)
+    _check_full_disk_outcome(code, err, out, rows)
+    assert "ENOSPC" in err
+
+
+def test_no_room_at_all_writes_nothing(tmp_path: Path, describe: dict[str, Any],
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(recording, "free_bytes", lambda path: 1000)
+    header = recording.header_from_describe(describe, 1.0)
+    with pytest.raises(recording.DiskFull, match="1000 bytes free"):
+        recording.RecordingWriter(tmp_path / "none.h5", header.dtype, header.attrs, 2000)
+    assert not (tmp_path / "none.h5").exists()
