@@ -518,6 +518,8 @@ class DaqEmulator:
             now = time.monotonic()
             if not self.lockstep:
                 self._run_due_ticks(now)
+                if self._master is not None and not self._stalled(now):
+                    self._transmit()  # the block that just ended first: its latency is the host's
             core.set_time(now)
             self._service(now)
             if self._master is not None:

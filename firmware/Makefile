@@ -82,6 +82,7 @@ $(BUILD)/teensy41/gripperd-daq.elf: $(T41_SRC) $(T41_HDR) Makefile
 	  -o $@ $(T41_SRC)
 
 teensy41: $(BUILD)/teensy41/gripperd-daq.elf
-	$(XSIZE) -A $< | grep -E '^(section|\.boot|\.text|\.data|\.bss|\.ARM)'
-	$(XSIZE) -B $<
-	@$(XSIZE) -B $< | awk 'NR == 2 { printf "flash %d bytes (text+data, incl. the 8 KiB boot header), RAM %d bytes (data+bss)\n", $$1 + $$2, $$2 + $$3 }'
+	$(XSIZE) -A $< | grep -E '^(section|\.boot|\.flashtext|\.text|\.data|\.bss|\.ARM\.exidx)'
+	@$(XSIZE) -A $< | awk '$$1 ~ /^\.(boot|flashtext|ARM\.exidx)$$/ { f += $$2 } \
+	  $$1 ~ /^\.(text|data)$$/ { f += $$2; r += $$2 } $$1 == ".bss" { r += $$2 } \
+	  END { printf "flash %d bytes (of 7936 KiB; incl. the 8 KiB boot header), RAM %d bytes (of 512 KiB OCRAM2: code, data, bss; plus the stack)\n", f, r }'

@@ -1,7 +1,8 @@
 /* Reset handler, vector table and boot header of the Teensy 4.1 image.
  *
- * The image executes in place from the QSPI flash at 0x60000000 (FlexSPI); data, bss and the
- * stack are in OCRAM2 (0x20200000, 512 KB), which needs no FlexRAM configuration.
+ * The image sits in the QSPI flash at 0x60000000 (FlexSPI); the reset handler copies the code
+ * and data to OCRAM2 (0x20200000, 512 KB, which needs no FlexRAM configuration) and runs from
+ * there, so that the sample ISR sees no flash wait states.
  *
  * The i.MX RT boot ROM starts an image from serial NOR flash through three structures at fixed
  * offsets of the flash (reference manual, System Boot chapter, "Program image"): the FlexSPI
@@ -12,11 +13,10 @@
  * linker script reserves its 512 bytes (erased, 0xFF), so this image links and its size can be
  * checked, but the ROM will not boot it until that block is filled in (docs/firmware.md). */
 #include <stdint.h>
-#include <string.h>
-
 #include "imxrt1062.h"
 
 extern uint32_t _sdata, _edata, _sidata, _sbss, _ebss, _estack, _flash_image_len;
+extern uint32_t _stext, _etext, _sitext;
 extern int main(void);
 void pit_isr(void);
 void reset_handler(void);
@@ -52,10 +52,12 @@ const uint32_t image_vector_table[8] = {
     0x412000D1u, (uint32_t)(uintptr_t)reset_handler, 0u, 0u,
     (uint32_t)(uintptr_t)boot_data, (uint32_t)(uintptr_t)image_vector_table, 0u, 0u};
 
-void reset_handler(void) {
+/* Runs from flash (section .startup) before the code is in RAM: no calls until the copy. */
+__attribute__((section(".startup"), used)) void reset_handler(void) {
     __asm__ volatile("cpsid i" ::: "memory");
-    memcpy(&_sdata, &_sidata, (size_t)((char *)&_edata - (char *)&_sdata));
-    memset(&_sbss, 0, (size_t)((char *)&_ebss - (char *)&_sbss));
+    for (uint32_t *src = &_sitext, *dst = &_stext; dst < &_etext;) *dst++ = *src++;
+    for (uint32_t *src = &_sidata, *dst = &_sdata; dst < &_edata;) *dst++ = *src++;
+    for (uint32_t *dst = &_sbss; dst < &_ebss;) *dst++ = 0;
     SCB_CPACR |= 0xFu << 20; /* CP10, CP11: the FPU (the ABI is hard-float) */
     __asm__ volatile("dsb\n\tisb" ::: "memory");
     SCB_VTOR = (uint32_t)(uintptr_t)vector_table;

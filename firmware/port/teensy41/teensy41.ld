@@ -1,4 +1,4 @@
-/* Teensy 4.1 (i.MX RT1062): execute in place from the 8 MB QSPI flash, RAM in OCRAM2. */
+/* Teensy 4.1 (i.MX RT1062): the image in the 8 MB QSPI flash; code, data and stack in OCRAM2. */
 MEMORY
 {
     FLASH (rx) : ORIGIN = 0x60000000, LENGTH = 7936K
@@ -17,14 +17,24 @@ SECTIONS
         . = 0x2000;
     } > FLASH = 0xFF
 
-    .text : {
+    .flashtext : {
         KEEP(*(.vectors))
-        *(.text*)
+        KEEP(*(.startup))
         *(.rodata*)
         . = ALIGN(4);
     } > FLASH
 
     .ARM.exidx : { *(.ARM.exidx*) } > FLASH
+
+    /* the code runs from OCRAM2, copied there by reset_handler: no flash wait states in the
+       sample ISR, whatever the state of the caches */
+    _sitext = LOADADDR(.text);
+    .text : {
+        _stext = .;
+        *(.text*)
+        . = ALIGN(4);
+        _etext = .;
+    } > OCRAM2 AT > FLASH
 
     _sidata = LOADADDR(.data);
     .data : {
