@@ -134,25 +134,33 @@ def drop_design_pages(libc: ctypes.CDLL | None = None, parts: tuple[str, ...] = 
     libc = libc if libc is not None else _libc()
     madvise = libc.madvise
     madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-    dropped = 0
-    region: tuple[int, int] | None = None
+    regions: list[tuple[int, int, int]] = []  # start, end, resident kB
+    cur: dict[str, int] | None = None
     try:
         with open("/proc/self/smaps") as f:
             for line in f:
                 head = line.split(maxsplit=6)
                 if len(head) >= 5 and "-" in head[0] and not head[0].endswith(":"):
-                    region = None
+                    cur = None
                     path = head[5].strip() if len(head) > 5 else ""
                     if "w" not in head[1] and any(x in path for x in parts):
                         lo, hi = (int(x, 16) for x in head[0].split("-"))
-                        region = (lo, hi)
-                elif region is not None and head and head[0] == "Rss:":
-                    rss = int(head[1])
-                    if rss and madvise(region[0], region[1] - region[0], MADV_DONTNEED) == 0:
-                        dropped += rss
-                    region = None
-    except OSError:
+                        cur = {"lo": lo, "hi": hi}
+                elif cur is not None and head and head[0] in ("Rss:", "Private_Dirty:",
+                                                              "Anonymous:"):
+                    cur[head[0]] = int(head[1])
+                    if head[0] == "Anonymous:":  # the last of the three in each entry
+                        # clean file pages only: a page the loader wrote (the relocations of
+                        # a RELRO segment, read-only since) would come back unrelocated
+                        if not cur["Anonymous:"] and not cur.get("Private_Dirty:", 0):
+                            regions.append((cur["lo"], cur["hi"], cur.get("Rss:", 0)))
+                        cur = None
+    except (OSError, ValueError):
         return 0
+    dropped = 0
+    for lo, hi, rss in regions:
+        if rss and madvise(lo, hi - lo, MADV_DONTNEED) == 0:
+            dropped += rss
     return dropped
 
 
