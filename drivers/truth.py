@@ -454,6 +454,12 @@ class TruthRig(SimulatedBench):
         poles = [p for p in np.linalg.eigvals(A) if p.imag > 0]
         return sorted((abs(p) / 2 / math.pi, -p.real / abs(p)) for p in poles)
 
+    def remove_ball(self) -> None:
+        """The ball falls out (or is taken away): the jaw is released and closes freely."""
+        if self.in_contact:
+            self._release()
+        self.ball_present = False
+
     # --- internals ----------------------------------------------------------------------------
     def _refill(self) -> None:
         k0 = self._k

@@ -23,6 +23,11 @@ from gripperd.config import Config
 from gripperd.gripstep import build_grip_step
 from gripperd.safety import Fault, SafetyChain
 
+LOST_CONTACT_S = 0.02
+"""GRIP faults NO_CONTACT when the measured force (averaged over ~1 ms) stays within the contact
+threshold of F0 this long while the reference is two thresholds above it (a released or lost
+ball; a 10 uN step passes the threshold within ~2 ms)."""
+
 
 class State(enum.IntEnum):
     IDLE = 0
@@ -76,6 +81,8 @@ class Supervisor:
         self.schedule_lo = float(min(self.schedule)) if self.schedule else 0.0
         self.detect_step = cfg.limits.detect_slew_V_per_s * dt
         self.contact_threshold = cfg.limits.contact_threshold_N
+        self._lost = 0  # GRIP ticks in a row without the force the reference asks for
+        self._lost_ticks = max(1, round(LOST_CONTACT_S / dt))
         self.contact_voltage = math.nan
         self._f_avg = 0.0
         self.s_n = cfg.sensing.sensitivity_N_per_V
@@ -334,6 +341,19 @@ class Supervisor:
             if fest > self.f_max or fmeas > self.f_max_raw:
                 self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
                 return 0.0
+            # contact lost (the ball released or gone): the force the reference asks for does not
+            # come; the measured force (~1 ms average) stays within the contact threshold of F0
+            # for LOST_CONTACT_S
+            f_lp = self._f_avg + (fmeas - self._f_avg) * 0.05
+            self._f_avg = f_lp
+            if (not self.open_loop and ref - f0 > 2.0 * self.contact_threshold
+                    and f_lp - f0 < self.contact_threshold):
+                self._lost += 1
+                if self._lost >= self._lost_ticks:
+                    self._latch(_FAULT, Fault.NO_CONTACT, "contact lost")
+                    return 0.0
+            else:
+                self._lost = 0
             self.v_cmd = v
             return v
         if st == _APPROACH:
@@ -455,4 +475,6 @@ class Supervisor:
         self.force_est = f0
         self._grip_after = False
         self.open_loop = False
+        self._lost = 0
+        self._f_avg = f0
         self._to(_GRIP, "grip")

@@ -18,7 +18,7 @@ import pytest
 import zmq
 
 from gripperd.client import Client, DaemonError, TelemetrySubscriber
-from tests.conftest import SIM
+from tests.conftest import SIM_PAPER as SIM
 
 
 def _config(tmp: Path, extra: str = "") -> Path:

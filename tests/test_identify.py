@@ -36,7 +36,7 @@ from gripperd.identify import (
 )
 from gripperd.physics import StateSpace, published_model
 from gripperd.supervisor import CommandError
-from tests.conftest import SIM
+from tests.conftest import SIM_PAPER as SIM
 
 EQ17_MODES_HZ = (1775.5, 1807.7)
 SENSOR_NOISE_N = math.sqrt(6.33e-5) * 50e-6  # 0.398 uN
@@ -204,8 +204,8 @@ def test_simulation_step_beyond_the_hold_bound_is_refused(sim_cfg):
 
 def test_identify_scenario_json():
     out = subprocess.run([sys.executable, "-m", "gripperd.cli", "simulate", "identify",
-                          "--seed", "2", "--json"], capture_output=True, text=True, timeout=120,
-                         check=True).stdout
+                          "--config", str(SIM), "--seed", "2", "--json"], capture_output=True,
+                         text=True, timeout=120, check=True).stdout
     s = json.loads(out)
     assert s["seed"] == 2 and abs(s["errors"]["dc_gain_pct"]) < 3.0
     assert all(abs(m["frequency_pct"]) < 3.0 for m in s["errors"]["modes"])

@@ -97,7 +97,8 @@ def test_no_windup_against_the_voltage_limit(sim_cfg):
 def test_the_readme_config_is_the_study_preset(sim_cfg, tmp_path):
     """README's "Beyond the paper" TOML gives the daemon the design the robustness table shows."""
     from gripperd.config import load_config
-    from tests.conftest import ROOT, SIM
+    from tests.conftest import ROOT
+    from tests.conftest import SIM_PAPER as SIM
 
     text = (ROOT / "README.md").read_text()
     block = text[text.index("**Beyond the paper.**"):].split("\n\n")[1]
