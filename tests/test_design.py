@@ -97,3 +97,50 @@ def test_input_delay_augmentation(paper_cfg):
     np.testing.assert_allclose(run(aug)[2:], run(base)[:-2], atol=1e-20)
     dd = design(_with(paper_cfg, transport_delay_samples=2))
     assert dd.closed_loop.t95_ms <= 6.0 and dd.closed_loop.overshoot_pct <= 0.1
+
+
+AWARE = {"transport_delay_samples": 2, "amplifier_bandwidth_Hz": 1e4, "sensor_filter_Hz": 4e3}
+
+
+def _run(A, B, rows, u):
+    x = np.zeros((A.shape[0], 1))
+    out = []
+    for uk in u:
+        out.append([(r @ x).item() for r in rows])
+        x = A @ x + B * uk
+    return np.array(out)
+
+
+def test_augmented_plant_delay_amplifier_filter(paper_cfg):
+    """The design model with the chain around eq 17: same DC gain; the force moves 2 samples
+    later and, through the amplifier, by less in its first sample; the measurement lags the
+    force through the filter and agrees with it at rest."""
+    from gripperd.design import augmented_plant
+
+    base = published_model(paper_cfg.published_model)
+    plant, G, Cm, notes = augmented_plant(_with(paper_cfg, **AWARE), base)
+    assert plant.A.shape == (4 + 1 + 2 + 2,) * 2 and len(notes) == 3
+    assert plant.dc_gain() == pytest.approx(base.dc_gain(), rel=1e-9)
+    u = np.ones(400)
+    y = _run(plant.A, plant.B, [plant.C, Cm], u)
+    y0 = _run(base.A, base.B, [base.C], u)[:, 0]
+    assert np.all(y[:3, 0] == 0.0) and y[3, 0] > 0.0
+    tau, ts = 1 / (2 * np.pi * 1e4), 5e-5
+    first = 1 - tau / ts * (1 - np.exp(-ts / tau))  # the amplifier's mean over the first sample
+    assert y[3, 0] == pytest.approx(first * y0[1], rel=1e-9)
+    xs = np.linalg.solve(np.eye(plant.A.shape[0]) - plant.A, plant.B)
+    assert abs(y[4, 1]) < abs(y[4, 0]) and (Cm @ xs).item() == pytest.approx((plant.C @ xs).item())
+    # the input noise enters after the amplifier: no delay on it
+    x = _run(plant.A, G, [plant.C], np.r_[1.0, np.zeros(5)])[:, 0]
+    assert x[1] == pytest.approx((base.C @ base.B).item())
+
+
+def test_aware_design_is_stable_and_the_paper_unchanged(paper_cfg, d):
+    da = design(_with(paper_cfg, **AWARE))
+    assert np.max(np.abs(da.estimator_poles())) < 1 and np.max(np.abs(da.controller_poles())) < 1
+    assert not np.allclose(da.Cy[0, :4], da.model.C[0, :4] / da.sensitivity_N_per_V)
+    np.testing.assert_allclose(d.Cy, d.model.C / d.sensitivity_N_per_V)  # the paper's: C / S_n
+    assert da.closed_loop.t95_ms <= 6.0 and da.closed_loop.overshoot_pct <= 2.0
+    # the factor on the input noise changes the gains, not the covariances reported
+    dp = design(_with(paper_cfg, process_noise_factor=4.0))
+    assert not np.allclose(dp.M, d.M) and np.allclose(dp.Qw, d.Qw)
