@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean install-service schemas
+.PHONY: demo test lint bench soak clean install-service schemas
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -28,6 +28,13 @@ schemas: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
+
+# Hostile load on the bench path (lockstep DAQ emulator): SOAK_S=600 is the full 10 minutes;
+# SOAK_S=60 a short one.  bench/flood.py: a status flood at 10x the per-client limit.
+SOAK_S ?= 600
+soak: $(STAMP)
+	SOAK_S=$(SOAK_S) $(BIN)/python bench/soak.py
+	$(BIN)/python bench/flood.py
 
 # As root: the systemd service, its user, /etc/gripperd and /opt/gripperd/venv
 # (docs/bench-setup.md). `make install-service ARGS=--dry-run` shows what it would do.
