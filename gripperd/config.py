@@ -469,10 +469,12 @@ def sensor_warnings(cfg: Config) -> list[str]:
     """The sensor values still placeholders or not calibrated for this gripper, one line each
     naming the field (the daemon logs them at start and lists them in its status).
 
-    Checked where a real sensor stands behind the numbers: a rig with ``[hardware]``, or the
-    simulated truth plant (whose sensitivity is not the configured one); the design-model plant's
-    sensor is the configuration itself."""
-    if cfg.hardware is None and cfg.sim.plant != "truth":
+    Checked where a sensor stands behind the numbers that may differ from them: a rig with
+    ``[hardware]``, or the simulated truth plant with a sensitivity error (its simulated sensor
+    is off by ``sim.truth.sensitivity_error``); otherwise the simulated sensor is the
+    configuration itself."""
+    off = cfg.sim.plant == "truth" and cfg.sim.truth.sensitivity_error != 0.0
+    if cfg.hardware is None and not off:
         return []
     s = cfg.sensing
     fields = ["sensing.sensitivity_N_per_V"] if not _calibrated(s.sensitivity_source) else []

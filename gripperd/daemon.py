@@ -45,7 +45,7 @@ from drivers.hal import Rig
 from gripperd import __version__, log
 from gripperd.clocks import Histogram, HostClock
 from gripperd.commands import BY_NAME
-from gripperd.config import Config, ConfigError
+from gripperd.config import Config, ConfigError, sensor_warnings
 from gripperd.endpoints import (
     UnsafePath,
     check_private_dir,
@@ -198,6 +198,7 @@ class Daemon:
         self.compute = Histogram(bin_ns=250, bins=4000)
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
         self.started_at = dt.datetime.now(dt.UTC).isoformat()
+        self.warnings = sensor_warnings(cfg)  # placeholder/uncalibrated sensor values
         self._describe = self._build_describe()
         self._constant: dict[str, bytes] = {}  # cmd -> its payload's JSON, encoded once
         api0 = cfg.api
@@ -480,6 +481,7 @@ class Daemon:
             "amplifier_enabled": self.rig.amplifier.enabled,
             "loop": loop if loop is not None else self.loop_health(),
             "alarms": self.alarms(),
+            "warnings": self.warnings,
             "link_loss": self.link_loss,
             "hardening": self.hardening.results,
             "version": __version__,
@@ -621,6 +623,8 @@ class Daemon:
                              "without the service's capabilities: docs/bench-setup.md)",
                              **{k: v for k, v in self.hardening.results.items()
                                 if not v.startswith("ok")})
+        for warning in self.warnings:
+            self.log.warning("sensor not calibrated", detail=warning)
         engine, chunk = self.engine, cfg.api.poll_every_ticks
         status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz / chunk))
         deadline = None if max_seconds is None else time.monotonic() + max_seconds
