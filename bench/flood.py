@@ -1,4 +1,5 @@
-"""A status flood at 10x the per-client limit against the 20 kHz loop (host clock, simulated rig).
+"""A status flood at 10x the per-client limit against the 20 kHz loop (host clock, simulated rig:
+config/paper.toml, the design-model plant, which runs in real time).
 
     .venv/bin/python bench/flood.py [--phase-s 20] [--repeats 3] [--factor 10]
 
@@ -139,7 +140,8 @@ def main() -> int:
     ap.add_argument("--phase-s", type=float, default=20.0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--factor", type=float, default=10.0)
-    ap.add_argument("--config", type=Path, default=ROOT / "config" / "sim.toml")
+    # the design-model plant: the truth plant of sim.toml is slower than real time
+    ap.add_argument("--config", type=Path, default=ROOT / "config" / "paper.toml")
     args = ap.parse_args()
     limit = load_config(args.config).api.client_rate_Hz
     with tempfile.TemporaryDirectory(prefix="gflood", dir="/tmp") as d:
