@@ -13,7 +13,7 @@ HOST    := port/host/board_host.c
 FUZZ_FRAMES ?= 1000000
 FUZZ_SEED   ?= 20240601
 
-.PHONY: host check unit unit-san fuzz teensy41 isr-cost clean
+.PHONY: host check unit unit-san fuzz teensy41 isr-cost mps2an500 clean
 
 host: $(BUILD)/host/libdaqfw.so
 
@@ -86,3 +86,13 @@ teensy41: $(BUILD)/teensy41/gripperd-daq.elf
 	@$(XSIZE) -A $< | awk '$$1 ~ /^\.(boot|flashtext|ARM\.exidx)$$/ { f += $$2 } \
 	  $$1 ~ /^\.(text|data)$$/ { f += $$2; r += $$2 } $$1 == ".bss" { r += $$2 } \
 	  END { printf "flash %d bytes (of 7936 KiB; incl. the 8 KiB boot header), RAM %d bytes (of 512 KiB OCRAM2: code, data, bss; plus the stack)\n", f, r }'
+
+# ------------------------------------------------------------------ QEMU mps2-an500 (a test)
+QEMU_SRC := $(CORE) port/mps2an500/port.c
+
+$(BUILD)/mps2an500/gripperd-qemu.elf: $(QEMU_SRC) $(HDRS) port/mps2an500/mps2.ld Makefile
+	@mkdir -p $(@D)
+	$(XCC) $(CSTD) $(XFLAGS) $(INC) -T port/mps2an500/mps2.ld -nostartfiles --specs=nano.specs \
+	  -Wl,--gc-sections -o $@ $(QEMU_SRC)
+
+mps2an500: $(BUILD)/mps2an500/gripperd-qemu.elf
