@@ -626,11 +626,62 @@ def _first_block(sub: TelemetrySubscriber, endpoint: str, wait_s: float) -> np.n
                         "(its command socket answered: is --telemetry right?)")
 
 
+def _triggered(sub: TelemetrySubscriber, block: np.ndarray, args: argparse.Namespace,
+               rate: float, wait_s: float, info: TextIO) -> list[np.ndarray]:
+    """The rows a recording starts with: the first block, or with ``--trigger`` the rows from
+    ``--pre`` seconds before the trigger (the first change of state or reference, or entering
+    a state), however long it takes to come."""
+    if args.trigger is None:
+        return [block]
+    from gripperd.api import STATES
+
+    trigger = args.trigger.upper()
+    pre = max(0, round(args.pre * rate))
+    print(f"recording from {args.pre:g} s before "
+          + ("the first change of state or reference" if trigger == "CHANGE" else
+             f"the daemon enters {trigger}") + " ...", file=info, flush=True)
+    kept: list[np.ndarray] = []
+    prev_state, prev_ref = block["state"][0], block["reference_N"][0]
+    last_rx = time.monotonic()
+    while True:
+        state = np.concatenate([[prev_state], block["state"]])
+        if trigger == "CHANGE":
+            ref = np.concatenate([[prev_ref], block["reference_N"]])
+            hit = np.flatnonzero((np.diff(state) != 0) | (np.diff(ref) != 0))
+        else:
+            code = STATES.index(trigger)
+            hit = np.flatnonzero((state[1:] == code) & (state[:-1] != code))
+        kept = [*kept, block]
+        if hit.size:
+            rows = np.concatenate(kept)
+            start = int(block["seq"][hit[0]]) - pre
+            return [rows[rows["seq"] >= start]]
+        while sum(b.size for b in kept[1:]) > pre:  # what --pre needs, no more
+            kept.pop(0)
+        prev_state, prev_ref = block["state"][-1], block["reference_N"][-1]
+        try:
+            msg = sub.recv(PROGRESS_TTY_S)
+        except ProtocolError:
+            continue
+        if msg is not None and msg[0] == "telemetry" and msg[1].size:
+            block = msg[1]
+            last_rx = time.monotonic()
+        elif time.monotonic() - last_rx > wait_s:
+            raise DaemonTimeout(f"telemetry from gripperd at {args.telemetry} stopped for "
+                                f"{wait_s:g} s before the trigger")
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from gripperd import recording
 
     out = _writable(Path(args.out))
     out.unlink(missing_ok=True)  # replaced: `gripperctl wait recording` waits for the new one
+    if args.trigger is not None:
+        from gripperd.api import STATES
+
+        if args.trigger.upper() not in ("CHANGE", *STATES):
+            raise UsageError(f"--trigger {args.trigger!r}: 'change' or a state "
+                             f"({', '.join(STATES)})")
     with _client(args) as client:
         reply = _payload(client.request("describe"))
     try:
@@ -669,7 +720,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         try:
             try:
                 last_rx = time.monotonic()
-                cap.add(block)
+                for rows in _triggered(sub, block, args, rate, wait_s, info):
+                    cap.add(rows)
                 while not cap.done:
                     progress.update(cap)
                     try:
@@ -853,6 +905,54 @@ def cmd_identify(args: argparse.Namespace) -> int:
         print(format_run(run))
         if out is not None:
             print(f"proposal ([published_model]) written to {out}")
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- calibrate
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from gripperd.calibration import (
+        CalibrationError,
+        Plan,
+        calibrate_on_daemon,
+        format_calibration,
+        proposal_toml,
+    )
+
+    max_force = _value(parse_force, args.max_force)
+    start = _value(parse_voltage, args.start) if args.start is not None else None
+    try:
+        plan = Plan(levels=args.points, max_force_N=max_force, hold_s=args.hold, start_V=start)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = _writable(Path(args.out)) if args.out is not None else None
+    try:
+        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
+    except zmq.ZMQError as exc:
+        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    with sub, _client(args) as client:
+        try:
+            cal = calibrate_on_daemon(client, sub, plan,
+                                      telemetry_wait_s=max(TELEMETRY_WAIT_S, args.timeout),
+                                      stiffness_uncertainty_N_per_m=args.stiffness_uncertainty)
+        except CalibrationError as exc:
+            raise CommandFailed(str(exc)) from None
+        except ValueError as exc:  # the plan against the daemon's limits
+            raise UsageError(str(exc)) from None
+    proposal = None
+    if out is not None:
+        try:
+            out.write_text(proposal_toml(cal, cal.cfg, args.extends))
+        except OSError as exc:
+            raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+        proposal = str(out)
+    if args.json:
+        _print_json({**cal.summary(), "proposal": proposal})
+    else:
+        print(format_calibration(cal))
+        if out is not None:
+            print(f"proposal ([sensing] S_n and its source) written to {out}")
     return EXIT_OK
 
 
@@ -1045,6 +1145,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="one JSON object on stdout at the end (file, samples, lost); progress "
                         "on stderr")
+    p.add_argument("--trigger", default=None, metavar="change|STATE",
+                   help="start at the first change of state or reference ('change') or when the "
+                        "daemon enters STATE (e.g. GRIP), --pre seconds before it, however late "
+                        "it comes: start the recorder, then the command")
+    p.add_argument("--pre", type=_finite_float, default=0.2, metavar="S",
+                   help="with --trigger: seconds kept before the trigger (default: 0.2)")
     p.add_argument("--allow-gaps", action="store_true",
                    help="exit 0 even if samples were lost (they are still reported and stored)")
     p.add_argument("--telemetry-timeout", type=_positive_float, default=None, metavar="SECONDS",
@@ -1075,6 +1181,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="up/down step pairs, 40 ms per level (default: 10)")
     p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
                    help="write the fitted model as a [published_model] TOML fragment")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p = add("calibrate", cmd_calibrate,
+            "calibrate the force sensor's sensitivity S_n against the interferometer: with the "
+            "jaws on the ball, open-loop voltage holds (move) from zero up to --max-force and "
+            "back, interferometer force (tip displacement x the sensing arm's stiffness) "
+            "regressed on Vout; S_n and the offset with standard errors, linearity, and a "
+            "[sensing] proposal; refused without an interferometer (docs/calibration.md)")
+    p.add_argument("--points", type=_positive_int, default=5, metavar="N",
+                   help="force levels above zero, each measured twice (default: 5)")
+    p.add_argument("--max-force", default="20uN", metavar="F",
+                   help="the top level, read on the interferometer, e.g. 20uN (default: 20 uN)")
+    p.add_argument("--hold", type=_positive_float, default=0.2, metavar="SECONDS",
+                   help="averaging per level, a whole number of mains periods (default: 0.2)")
+    p.add_argument("--start", default=None, metavar="VOLTS",
+                   help="where the ball is touched (default: the operating voltage V_in0)")
+    p.add_argument("--stiffness-uncertainty", type=_positive_float, default=None,
+                   metavar="N_PER_M", help="standard uncertainty of the sensing arm's stiffness "
+                   "(default: |measured - formulas| / sqrt(3), 0.024 N/m for the paper's arm)")
+    p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
+                   help="write the calibrated S_n as a TOML fragment ([sensing], and "
+                        "[hardware.ms3110.calibration] on a bench) with its source")
+    p.add_argument("--extends", default=None, metavar="FILE",
+                   help="with --out: start the proposal with extends = FILE (the configuration "
+                        "the daemon runs), making it a whole configuration")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p = add("export", cmd_export,
             "write a recording as CSV (state by name, NaN for missing values) or NetCDF-4 "

@@ -43,6 +43,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("montecarlo", "gripperd.montecarlo", "study_montecarlo",
                "N truth plants from the stated ranges: paper, offset-free and default design",
                options=("n",)),
+    Experiment("calibrate", "gripperd.calibration_sim", "simulate_calibrate",
+               "S_n against the interferometer on a truth plant whose sensitivity is off: true "
+               "and calibrated S_n, the 10 uN grip before and after", plot=False),
 )
 
 BY_NAME: dict[str, Experiment] = {e.name: e for e in EXPERIMENTS}
