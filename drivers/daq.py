@@ -50,6 +50,9 @@ from drivers.hwconfig import DaqParams
 
 SerialFactory = Callable[..., Any]
 POLL_S = 0.005
+WAIT_SLICE_S = 0.005
+"""While no sample arrives, ``wait_hook`` is called this often (the stall deadline still
+holds)."""
 """Longest single blocking read; the stall deadline and heartbeats are checked between reads."""
 WRITE_TIMEOUT_S = 0.2
 RECONNECT_POLL_S = 0.01
@@ -181,6 +184,9 @@ class SerialDaq:
         self._next_k = 0
         self._reconnecting = False
         self._host_paced = False
+        self.wait_hook: Callable[[float], None] | None = None
+        """Called as ``hook(waited_s)`` every WAIT_SLICE_S while ``wait`` gets no sample (a
+        stall): the caller serves its commands and watchdog from there (one thread)."""
         self._reset_stream()
 
     # ------------------------------------------------------------------ stream state
@@ -780,12 +786,18 @@ class SerialDaq:
             raise fault
         self.flush()
         deadline = now + self.params.stall_timeout_s
+        hook, next_call = self.wait_hook, now + WAIT_SLICE_S
         while not self._in_frames:
             self._pump(block=True)
-            if not self._in_frames and self._now() > deadline:
-                self.stats.stalls += 1
-                raise DriverError(f"DAQ stream stalled: no sample for "
-                                  f"{self.params.stall_timeout_s:g} s")
+            if not self._in_frames:
+                t = self._now()
+                if t > deadline:
+                    self.stats.stalls += 1
+                    raise DriverError(f"DAQ stream stalled: no sample for "
+                                      f"{self.params.stall_timeout_s:g} s")
+                if hook is not None and t >= next_call:  # the caller's housekeeping, then on
+                    next_call = t + WAIT_SLICE_S
+                    hook(t - now)
         self._pump(block=False)
         frames = self._in_frames
         self._in_frames = []
