@@ -626,11 +626,62 @@ def _first_block(sub: TelemetrySubscriber, endpoint: str, wait_s: float) -> np.n
                         "(its command socket answered: is --telemetry right?)")
 
 
+def _triggered(sub: TelemetrySubscriber, block: np.ndarray, args: argparse.Namespace,
+               rate: float, wait_s: float, info: TextIO) -> list[np.ndarray]:
+    """The rows a recording starts with: the first block, or with ``--trigger`` the rows from
+    ``--pre`` seconds before the trigger (the first change of state or reference, or entering
+    a state), however long it takes to come."""
+    if args.trigger is None:
+        return [block]
+    from gripperd.api import STATES
+
+    trigger = args.trigger.upper()
+    pre = max(0, round(args.pre * rate))
+    print(f"recording from {args.pre:g} s before "
+          + ("the first change of state or reference" if trigger == "CHANGE" else
+             f"the daemon enters {trigger}") + " ...", file=info, flush=True)
+    kept: list[np.ndarray] = []
+    prev_state, prev_ref = block["state"][0], block["reference_N"][0]
+    last_rx = time.monotonic()
+    while True:
+        state = np.concatenate([[prev_state], block["state"]])
+        if trigger == "CHANGE":
+            ref = np.concatenate([[prev_ref], block["reference_N"]])
+            hit = np.flatnonzero((np.diff(state) != 0) | (np.diff(ref) != 0))
+        else:
+            code = STATES.index(trigger)
+            hit = np.flatnonzero((state[1:] == code) & (state[:-1] != code))
+        kept = [*kept, block]
+        if hit.size:
+            rows = np.concatenate(kept)
+            start = int(block["seq"][hit[0]]) - pre
+            return [rows[rows["seq"] >= start]]
+        while sum(b.size for b in kept[1:]) > pre:  # what --pre needs, no more
+            kept.pop(0)
+        prev_state, prev_ref = block["state"][-1], block["reference_N"][-1]
+        try:
+            msg = sub.recv(PROGRESS_TTY_S)
+        except ProtocolError:
+            continue
+        if msg is not None and msg[0] == "telemetry" and msg[1].size:
+            block = msg[1]
+            last_rx = time.monotonic()
+        elif time.monotonic() - last_rx > wait_s:
+            raise DaemonTimeout(f"telemetry from gripperd at {args.telemetry} stopped for "
+                                f"{wait_s:g} s before the trigger")
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from gripperd import recording
 
     out = _writable(Path(args.out))
     out.unlink(missing_ok=True)  # replaced: `gripperctl wait recording` waits for the new one
+    if args.trigger is not None:
+        from gripperd.api import STATES
+
+        if args.trigger.upper() not in ("CHANGE", *STATES):
+            raise UsageError(f"--trigger {args.trigger!r}: 'change' or a state "
+                             f"({', '.join(STATES)})")
     with _client(args) as client:
         reply = _payload(client.request("describe"))
     try:
@@ -669,7 +720,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         try:
             try:
                 last_rx = time.monotonic()
-                cap.add(block)
+                for rows in _triggered(sub, block, args, rate, wait_s, info):
+                    cap.add(rows)
                 while not cap.done:
                     progress.update(cap)
                     try:
@@ -1093,6 +1145,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="one JSON object on stdout at the end (file, samples, lost); progress "
                         "on stderr")
+    p.add_argument("--trigger", default=None, metavar="change|STATE",
+                   help="start at the first change of state or reference ('change') or when the "
+                        "daemon enters STATE (e.g. GRIP), --pre seconds before it, however late "
+                        "it comes: start the recorder, then the command")
+    p.add_argument("--pre", type=_finite_float, default=0.2, metavar="S",
+                   help="with --trigger: seconds kept before the trigger (default: 0.2)")
     p.add_argument("--allow-gaps", action="store_true",
                    help="exit 0 even if samples were lost (they are still reported and stored)")
     p.add_argument("--telemetry-timeout", type=_positive_float, default=None, metavar="SECONDS",
