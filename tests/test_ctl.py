@@ -445,3 +445,105 @@ def test_monitor_ctrl_c_restores_cursor(monkeypatch: pytest.MonkeyPatch,
     assert "IDLE" in first and "TARE" in second
     assert second.startswith(f"\x1b[{first.count(chr(10))}F")  # redrawn over the first frame
     assert all(len(line) < 80 for line in out.replace("\x1b[K", "").splitlines())
+
+
+# ----------------------------------------------------------------------------- plot: per change
+
+
+def _two_changes(tmp: Path, ifm: bool = True) -> tuple[Path, np.ndarray]:
+    """A recording on the simulated rig (lockstep, seed 0): grip 10 uN, hold, setpoint 5 uN."""
+    from gripperd import recording
+    from gripperd.config import load_config
+    from gripperd.design import design
+    from gripperd.harness import LockstepHarness
+    from gripperd.report import design_report
+    from gripperd.supervisor import State
+    from tests.conftest import SIM
+
+    cfg = load_config(SIM)
+    b = LockstepHarness.build(cfg, 0)
+    sup = b.engine.sup
+    sup.cmd_grip(10e-6)
+    b.run_until(lambda: sup.state == State.GRIP, 1.0, "GRIP")
+    b.run(b.seconds(0.1))
+    sup.cmd_setpoint(5e-6)
+    b.run(b.seconds(0.1))
+    data = b.samples()
+    if not ifm:
+        data["force_ifm_N"] = np.nan
+    n_states = len(data.dtype.names) - len(telemetry.BASE_FIELDS)
+    describe = {"config_toml": cfg.source_text, "config_json": cfg.model_dump(mode="json"),
+                "version": "0.1.0", "rate_Hz": cfg.loop.rate_Hz, "n_states": n_states,
+                "columns": list(telemetry.field_names(n_states)),
+                "design": design_report(cfg, design(cfg)), "started_at": "", "rig": "sim"}
+    header = recording.header_from_describe(describe, data.size / cfg.loop.rate_Hz)
+    h5 = tmp / ("two.h5" if ifm else "two-no-ifm.h5")
+    with recording.RecordingWriter(h5, header.dtype, header.attrs, 2000) as w:
+        recording.Capture(w, header.attrs["samples_expected"]).add(data)
+        w.close(complete=True)
+    return h5, data
+
+
+def test_plot_gives_one_row_per_reference_change(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from gripperd import bounds
+    from gripperd.metrics import overshoot_pct, settling_time_s
+
+    h5, data = _two_changes(tmp_path)
+    code, out, err = run(["plot", str(h5), "--out", str(tmp_path / "two.png"), "--json"], capsys)
+    assert code == 0, err
+    obj = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-strict JSON: {c}"))
+    rows = obj["steps"]
+    assert obj["force_source"] == "interferometer" and len(rows) == 2
+    first, second = rows
+    assert (first["change"], second["change"]) == (1, 2)
+    assert first["reference_N"] == 10e-6 and abs(first["from_N"]) < 0.2e-6  # from F0
+    assert (second["from_N"], second["reference_N"]) == (10e-6, 5e-6)
+    # each row against its own reference: the second measured on its own segment by hand
+    t = data["t_s"] - data["t_s"][0]
+    seg = (data["state"] == 3) & (t >= second["start_s"] - 1e-9)
+    ts, f = t[seg] - t[seg][0], data["force_ifm_N"][seg]
+    assert second["t95_ms"] == pytest.approx(settling_time_s(ts, f, 10e-6, 5e-6) * 1e3)
+    assert second["overshoot_pct"] == pytest.approx(overshoot_pct(f, 10e-6, 5e-6))
+    steady = seg & (t >= second["start_s"] + 0.03)
+    assert second["force_error_mean_N"] == pytest.approx(
+        float(np.mean(data["force_ifm_N"][steady] - 5e-6)))
+    # the grip (the table's 10 uN step) meets its bounds; the 5 uN step down the same
+    # absolute ones, and the overshoot bound below 1 kHz (the noise-excited ringing is the
+    # same in uN, so twice the per cent of a step half as large)
+    for figure in ("t95_ms", "overshoot_pct", "v_dev_peak_V", "force_error_mean_N"):
+        assert bounds.BY_FIGURE[figure].met(first[figure]), figure
+    for figure in ("t95_ms", "v_dev_peak_V", "force_error_mean_N"):
+        assert bounds.BY_FIGURE[figure].met(second[figure]), figure
+    assert bounds.BY_FIGURE["overshoot_pct"].met(second["overshoot_lowpass_pct"])
+    # the text: a table with one line per change
+    code, out, _ = run(["plot", str(h5), "--out", str(tmp_path / "two.png")], capsys)
+    assert code == 0
+    lines = [ln for ln in out.splitlines() if ln.strip()[:2] in ("1 ", "2 ")]
+    assert len(lines) == 2 and "10.00 ->  5.00 uN" in lines[1]
+
+
+def test_plot_without_interferometer_uses_the_estimate(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    h5, _ = _two_changes(tmp_path, ifm=False)
+    code, out, err = run(["plot", str(h5), "--out", str(tmp_path / "e.png"), "--json"], capsys)
+    assert code == 0
+    obj = json.loads(out)
+    assert obj["force_source"] == "estimate" and len(obj["steps"]) == 2
+    assert obj["steps"][0]["t95_ms"] is not None and obj["steps"][0]["noise_reduction_pct"] is None
+    assert "Kalman estimate" in obj["note"]
+    code, out, err = run(["plot", str(h5), "--out", str(tmp_path / "e.png")], capsys)
+    assert "no interferometer: figures of the Kalman estimate" in out
+
+
+def test_force_with_a_space_and_a_unit_of_the_wrong_kind(daemon: FakeDaemon,
+                                                         capsys: pytest.CaptureFixture[str]
+                                                         ) -> None:
+    ep = ["--endpoint", daemon.endpoint]
+    code, out, err = run([*ep, "grip", "10", "uN"], capsys)
+    assert code == 0 and daemon.requests[-1].force_N == 10e-6
+    code, out, err = run([*ep, "grip", "10", "V"], capsys)
+    assert code == 2 and "'10 V' is a voltage, not a force" in err and err.count("\n") == 1
+    code, out, err = run([*ep, "grip", "10", "mN"], capsys)  # a force, beyond the limit
+    assert code == 3 and "out_of_range" in err
