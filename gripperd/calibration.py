@@ -158,10 +158,10 @@ class Level:
     voltage_V: float
     vout_V: float
     force_ifm_N: float
-    """Interferometer force relative to the first zero level."""
+    """Interferometer force relative to its reading before anything moved."""
     samples: int
     direction: str
-    """"zero", "up" or "down"."""
+    """"zero" (IDLE, jaws open), "search" (finding the voltages) or "level"."""
     vout_se_V: float = math.nan
     """Standard error of the Vout mean, from BATCHES batch means (so that noise correlated
     within a batch, 1/f and mains, counts)."""
