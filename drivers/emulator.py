@@ -434,9 +434,13 @@ class DaqEmulator:
         self._thread.start()
         return self
 
-    def stop(self) -> None:
+    def request_stop(self) -> None:
+        """Make ``run`` return soon (safe from a signal handler)."""
         self._stop = True
         self._wake()
+
+    def stop(self) -> None:
+        self.request_stop()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
             self._thread = None
@@ -765,16 +769,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RuntimeError as exc:  # the firmware's host library could not be built
         print(f"gripperd emulate: error: {exc}", file=sys.stderr)
         return 1
-    done = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, lambda *_: emu.request_stop())
     print(emu.port, flush=True)
-    emu.start()
-    try:
-        while not done.wait(0.5) and emu.error is None:
-            pass
-    finally:
-        emu.stop()
+    # the board runs in this, the only, thread: no other Python thread can hold the GIL when
+    # its (real-time priority) timer is due
+    with contextlib.suppress(Exception):
+        emu.run()
+    emu.stop()
     if emu.error is not None:
         print(f"gripperd emulate: error: {emu.error}", file=sys.stderr)
         return 1
