@@ -162,16 +162,15 @@ def firmware_library() -> ctypes.PyDLL:
             "host_snapshot_size": ([], size), "host_decoder_size": ([], size),
             "host_init": ([vp, ctypes.POINTER(DaqIdentity), u32], None),
             "host_sample": ([vp, i, i], i), "host_output": ([vp], i),
-            "host_isr": ([vp, i, i], i), "host_flush_block": ([vp], None),
+            "host_flush_block": ([vp], None),
             "host_poll": ([vp], None), "host_poll_due_us": ([vp], u32),
             "host_answered": ([vp, ctypes.POINTER(u32)], i), "host_flags": ([vp], u32),
             "host_block_remaining": ([vp], u32), "host_link_down": ([vp], None),
-            "host_watchdog_trip": ([vp], None), "host_fault": ([vp], None),
+            "host_watchdog_trip": ([vp], None),
             "host_snapshot": ([vp, ctypes.POINTER(DaqSnapshot)], None),
             "host_link_put": ([vp, ctypes.c_char_p, size], size),
             "host_link_peek": ([vp, ctypes.c_char_p, size], size),
-            "host_link_drop": ([vp, size], None), "host_link_pending": ([vp], size),
-            "host_link_clear": ([vp], None),
+            "host_link_drop": ([vp, size], None), "host_link_clear": ([vp], None),
         }
         for name, (args, res) in sigs.items():
             fn = getattr(lib, name)
@@ -240,9 +239,6 @@ class FirmwareCore:
         data = data[:end] if end else data
         self.lib.host_link_drop(self.h, len(data))
         return data
-
-    def pending(self) -> int:
-        return self.lib.host_link_pending(self.h)
 
 
 def _us(t_s: float) -> int:

@@ -112,15 +112,6 @@ int host_output(host_t *h) {
     return code;
 }
 
-/* The whole ISR as a real port runs it: sample, output, DAC write. */
-int host_isr(host_t *h, int c0, int c1) {
-    int16_t adc[DAQ_MAX_CHANNELS] = {(int16_t)c0, (int16_t)c1};
-    cur = h;
-    int16_t code = daq_isr(&h->daq, adc);
-    board_dac_write(code);
-    return code;
-}
-
 void host_flush_block(host_t *h) {
     cur = h;
     daq_isr_flush_block(&h->daq);
@@ -159,11 +150,6 @@ void host_watchdog_trip(host_t *h) {
     daq_watchdog_trip(&h->daq);
 }
 
-void host_fault(host_t *h) {
-    cur = h;
-    daq_fault(&h->daq);
-}
-
 void host_snapshot(host_t *h, daq_snapshot_t *s) { daq_snapshot(&h->daq, s); }
 
 /* Bytes from the host into the link (returns how many fitted). */
@@ -184,8 +170,6 @@ void host_link_drop(host_t *h, size_t n) {
     size_t have = h->tx_head - h->tx_tail;
     h->tx_tail += n < have ? n : have;
 }
-
-size_t host_link_pending(host_t *h) { return h->tx_head - h->tx_tail; }
 
 /* The cable is gone: both FIFOs are emptied. */
 void host_link_clear(host_t *h) { h->rx_head = h->rx_tail = h->tx_head = h->tx_tail = 0; }
