@@ -17,7 +17,10 @@
 #include "daqfw/daq.h"
 
 #define HOST_RX_SIZE (64u * 1024u)
-#define HOST_TX_SIZE (256u * 1024u) /* the emulated USB/OS TX FIFO: full -> TX overrun */
+/* The emulated board's USB TX FIFO: a few kilobytes, as the endpoint buffers of a device
+ * stack (full -> the core drops DATA frames: TX_OVERRUN).  Beyond it only the pty's own
+ * buffer holds data, as the host's tty buffer does behind a USB CDC port. */
+#define HOST_TX_SIZE (16u * 1024u)
 
 struct host_board { /* read and written by the caller (ctypes): keep in step with emulator.py */
     int32_t dac_code;
