@@ -24,9 +24,10 @@ from gripperd.gripstep import build_grip_step
 from gripperd.safety import Fault, SafetyChain
 
 LOST_CONTACT_S = 0.02
-"""GRIP faults NO_CONTACT when the measured force (averaged over ~1 ms) stays within the contact
-threshold of F0 this long while the reference is two thresholds above it (a released or lost
-ball; a 10 uN step passes the threshold within ~2 ms)."""
+"""GRIP faults NO_CONTACT when, after the grip has held force, the measured force (averaged over
+~1 ms) is back within the contact threshold of F0 this long while the reference is two thresholds
+above it: the ball was released or lost.  (A grip that never touches is not flagged: it shows as
+a static error, e.g. a small ball at a fixed V_in0.)"""
 
 
 class State(enum.IntEnum):
@@ -82,6 +83,7 @@ class Supervisor:
         self.detect_step = cfg.limits.detect_slew_V_per_s * dt
         self.contact_threshold = cfg.limits.contact_threshold_N
         self._lost = 0  # GRIP ticks in a row without the force the reference asks for
+        self._held = False
         self._lost_ticks = max(1, round(LOST_CONTACT_S / dt))
         self.contact_voltage = math.nan
         self._f_avg = 0.0
@@ -341,12 +343,14 @@ class Supervisor:
             if fest > self.f_max or fmeas > self.f_max_raw:
                 self._latch(_FAULT, Fault.FORCE_LIMIT, "force")
                 return 0.0
-            # contact lost (the ball released or gone): the force the reference asks for does not
-            # come; the measured force (~1 ms average) stays within the contact threshold of F0
-            # for LOST_CONTACT_S
+            # contact lost (the ball released or gone): once this grip has held force, the
+            # measured force (~1 ms average) falls back within the contact threshold of F0 for
+            # LOST_CONTACT_S while the reference asks for more
             f_lp = self._f_avg + (fmeas - self._f_avg) * 0.05
             self._f_avg = f_lp
-            if (not self.open_loop and ref - f0 > 2.0 * self.contact_threshold
+            if f_lp - f0 >= self.contact_threshold:
+                self._held = True
+            if (self._held and not self.open_loop and ref - f0 > 2.0 * self.contact_threshold
                     and f_lp - f0 < self.contact_threshold):
                 self._lost += 1
                 if self._lost >= self._lost_ticks:
@@ -477,4 +481,5 @@ class Supervisor:
         self.open_loop = False
         self._lost = 0
         self._f_avg = f0
+        self._held = False  # this grip has held force (only then can contact be lost)
         self._to(_GRIP, "grip")

@@ -80,7 +80,6 @@ def test_set_gain_switches_the_generated_tick_like_the_matrix_form(paper_cfg):
 
 def _gripping(cfg):
     sup = Supervisor(cfg, LqgCompensator(design(cfg)), FakeAmp())
-    sup._lost_ticks = 10**9  # the fixed readout never shows the force: no NO_CONTACT fault here
     sup.cmd_grip(10e-6)
     run(sup, sup.tare_ticks)
     while sup.state != State.GRIP:
