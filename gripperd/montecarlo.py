@@ -237,9 +237,9 @@ def _design_summary(rs: list[dict[str, Any]], draws: list[dict[str, float]]) -> 
     }
 
 
-def _fmt(figure: str, v: float) -> str:
+def _fmt(figure: str, v: float | None) -> str:
     b = {x.figure: x for x in SPEC_BOUNDS}[figure]
-    if math.isinf(v):
+    if v is None or not math.isfinite(v):  # (--json writes a non-finite value as null)
         return "never"
     return f"{v * b.scale:+.3f}" if b.kind == "abs" else f"{v * b.scale:.3f}"
 
