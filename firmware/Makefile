@@ -72,7 +72,8 @@ XSIZE   ?= arm-none-eabi-size
 XFLAGS  := -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard -O2 -ffunction-sections \
            -fdata-sections -ffreestanding
 T41     := port/teensy41
-T41_SRC := $(CORE) $(T41)/port.c $(T41)/startup.c $(T41)/usb_cdc_placeholder.c
+T41_SRC := $(CORE) $(T41)/port.c $(T41)/startup.c $(T41)/usb_cdc_placeholder.c \
+           port/cortexm/cortexm.c
 T41_HDR := $(HDRS) $(wildcard $(T41)/*.h) $(T41)/teensy41.ld
 
 $(BUILD)/teensy41/gripperd-daq.elf: $(T41_SRC) $(T41_HDR) Makefile
@@ -88,7 +89,7 @@ teensy41: $(BUILD)/teensy41/gripperd-daq.elf
 	  END { printf "flash %d bytes (of 7936 KiB; incl. the 8 KiB boot header), RAM %d bytes (of 512 KiB OCRAM2: code, data, bss; plus the stack)\n", f, r }'
 
 # ------------------------------------------------------------------ QEMU mps2-an500 (a test)
-QEMU_SRC := $(CORE) port/mps2an500/port.c
+QEMU_SRC := $(CORE) port/mps2an500/port.c port/cortexm/cortexm.c
 
 $(BUILD)/mps2an500/gripperd-qemu.elf: $(QEMU_SRC) $(HDRS) port/mps2an500/mps2.ld Makefile
 	@mkdir -p $(@D)

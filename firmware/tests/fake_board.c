@@ -11,6 +11,24 @@ void fake_reset(void) {
     fake.tx_room = FAKE_LINK_SIZE;
 }
 
+daq_identity_t fake_identity(void) {
+    daq_identity_t id;
+    memset(&id, 0, sizeof id);
+    id.sample_rate_hz = 20000;
+    id.serial = 7;
+    id.max_block = 100;
+    id.max_output_delay = 64;
+    id.default_watchdog_ms = 50;
+    id.dac_zero_code = DAQ_CODE_MIN;
+    id.dac_abs_max_code = DAQ_CODE_MAX;
+    id.n_channels = 2;
+    id.dac_hi_v = 10.0f;
+    id.ch_hi_v[0] = 5.0f;
+    id.ch_hi_v[1] = 10.0f;
+    memcpy(id.name, "unit-test", 9);
+    return id;
+}
+
 void fake_rx(const uint8_t *p, size_t n) {
     if (fake.rx_pos == fake.rx_len) fake.rx_pos = fake.rx_len = 0;
     memcpy(fake.rx + fake.rx_len, p, n);

@@ -7,6 +7,8 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "daqfw/daq.h"
+
 #define FAKE_LINK_SIZE (1u << 20)
 
 struct fake_board {
@@ -26,6 +28,10 @@ struct fake_board {
 extern struct fake_board fake;
 
 void fake_reset(void);
+/* A 20 kHz board of two channels (0..5 V, 0..10 V), DAC 0..10 V, blocks up to 100, delay up
+ * to 64, watchdog 50 ms, named "unit-test". */
+daq_identity_t fake_identity(void);
+
 void fake_rx(const uint8_t *p, size_t n);
 
 #endif

@@ -192,15 +192,8 @@ static daq_t D;
 
 static int fuzz_core(unsigned long frames) {
     fake_reset();
-    daq_identity_t id;
-    memset(&id, 0, sizeof id);
-    id.sample_rate_hz = 20000;
-    id.max_block = 100;
-    id.max_output_delay = 64;
-    id.default_watchdog_ms = 50;
-    id.dac_zero_code = DAQ_CODE_MIN;
+    daq_identity_t id = fake_identity();
     id.dac_abs_max_code = 20000;
-    id.n_channels = 2;
     daq_init(&D, &id);
     static uint8_t buf[1 << 16];
     unsigned long violations = 0, sent = 0;

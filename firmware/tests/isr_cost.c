@@ -26,15 +26,7 @@ NOINLINE void isr_worst(void) { sink = daq_isr(&D, adc); }
 
 static void boot(uint16_t block, uint16_t delay) {
     fake_reset();
-    daq_identity_t id;
-    memset(&id, 0, sizeof id);
-    id.sample_rate_hz = 20000;
-    id.max_block = 100;
-    id.max_output_delay = 64;
-    id.default_watchdog_ms = 50;
-    id.dac_zero_code = DAQ_CODE_MIN;
-    id.dac_abs_max_code = DAQ_CODE_MAX;
-    id.n_channels = 2;
+    daq_identity_t id = fake_identity();
     daq_init(&D, &id);
     /* configured, limits set, armed and streaming, as after the host's handshake */
     D.block_samples = block;

@@ -32,27 +32,7 @@ static uint16_t host_seq;
 static uint16_t req_id;
 static daq_decoder_t host_dec;
 
-static daq_identity_t ident(void) {
-    daq_identity_t id;
-    memset(&id, 0, sizeof id);
-    id.sample_rate_hz = 20000;
-    id.serial = 7;
-    id.max_block = 100;
-    id.max_output_delay = 64;
-    id.min_output_delay = 0;
-    id.default_watchdog_ms = 50;
-    id.dac_zero_code = DAQ_CODE_MIN;
-    id.dac_abs_max_code = DAQ_CODE_MAX;
-    id.n_channels = 2;
-    id.dac_lo_v = 0.0f;
-    id.dac_hi_v = 10.0f;
-    id.ch_lo_v[0] = 0.0f;
-    id.ch_hi_v[0] = 5.0f;
-    id.ch_lo_v[1] = 0.0f;
-    id.ch_hi_v[1] = 10.0f;
-    memcpy(id.name, "unit-test", 9);
-    return id;
-}
+static daq_identity_t ident(void) { return fake_identity(); }
 
 /* Device frames written to the link so far, decoded by a host-side decoder. */
 static void collect(void) {

@@ -83,17 +83,7 @@ size_t board_link_write(const uint8_t *buf, size_t n) {
     return k;
 }
 
-uint32_t board_irq_save(void) {
-    uint32_t primask;
-    __asm__ volatile("mrs %0, primask\n\tcpsid i" : "=r"(primask)::"memory");
-    return primask;
-}
-
-void board_irq_restore(uint32_t state) {
-    __asm__ volatile("msr primask, %0" ::"r"(state) : "memory");
-}
-
-void board_barrier(void) { __asm__ volatile("dmb" ::: "memory"); }
+/* board_irq_save, board_irq_restore, board_barrier: port/cortexm/cortexm.c */
 
 /* Timer 1 counts down from 0xFFFFFFFF at 25 MHz; elapsed ticks extended in software. */
 static uint32_t last_value = 0xFFFFFFFFu, tick_rest, micros;

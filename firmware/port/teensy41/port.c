@@ -154,17 +154,7 @@ void board_hv_enable(bool on) {
 size_t board_link_read(uint8_t *buf, size_t max) { return usb_cdc_read(buf, max); }
 size_t board_link_write(const uint8_t *buf, size_t n) { return usb_cdc_write(buf, n); }
 
-uint32_t board_irq_save(void) {
-    uint32_t primask;
-    __asm__ volatile("mrs %0, primask\n\tcpsid i" : "=r"(primask)::"memory");
-    return primask;
-}
-
-void board_irq_restore(uint32_t state) {
-    __asm__ volatile("msr primask, %0" ::"r"(state) : "memory");
-}
-
-void board_barrier(void) { __asm__ volatile("dmb" ::: "memory"); }
+/* board_irq_save, board_irq_restore, board_barrier: port/cortexm/cortexm.c */
 
 /* Microseconds from the core's cycle counter, extended in software (CYCCNT wraps in about
  * 10 s; the ISR reads the clock every 50 us while armed, the main loop constantly). */
