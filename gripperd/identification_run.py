@@ -40,13 +40,15 @@ import numpy as np
 
 from gripperd.actuation import InputMap
 from gripperd.config import Config
-from gripperd.identify import IdentificationResult, identify
+from gripperd.identify import IdentificationResult, failed_checks, identify, known_chain
 from gripperd.supervisor import State
 
-DEFAULT_STEP_V = 10.0
-"""The paper's identification step."""
-DEFAULT_REPEATS = 10
-"""Up/down step pairs: 10 give standard errors of ~0.15 % (mode 1) and 0.05 % (DC gain)."""
+DEFAULT_STEP_V = 5.0
+"""The identification step, on the bench and in the simulator alike: the paper's 10 V would let
+go of the ball (its open-loop down-step overshoots below zero force at 10 uN); 5 V keeps ~4 uN."""
+DEFAULT_REPEATS = 20
+"""Up/down step pairs: 20 of 5 V give standard errors of ~0.2 % (mode 1's frequency), ~6 %
+(its damping ratio) and 0.1 % (DC gain) on the simulated rig."""
 DEFAULT_HOLD_S = 0.04
 """Each level's hold: 7.7 time constants of the slower-decaying mode (5.2 ms)."""
 DEFAULT_GRIP_N = 10e-6
@@ -116,6 +118,24 @@ class Experiment:
     steps: int
     """Voltage changes in the record (2 per repeat)."""
     rate_Hz: float
+    tick: np.ndarray | None = field(default=None, repr=False)
+    """The loop's tick index of each sample (t_s x rate): where the loop skipped deadlines it
+    jumps (the plant ran on under the held voltage)."""
+
+    @property
+    def skipped_ticks(self) -> int:
+        """Ticks of the record's span that the loop skipped (no sample)."""
+        if self.tick is None or self.tick.size == 0:
+            return 0
+        return int(self.tick[-1] - self.tick[0] + 1 - self.tick.size)
+
+    @property
+    def skips(self) -> tuple[int, int]:
+        """(jumps of the tick index, the largest jump in ticks; 1 = none skipped)."""
+        if self.tick is None or self.tick.size < 2:
+            return 0, 1
+        d = np.diff(self.tick)
+        return int(np.count_nonzero(d > 1)), int(d.max())
 
 
 @dataclass
@@ -145,8 +165,21 @@ class IdentificationRun:
         du = imap.equivalent(e.base_voltage_V + e.step_V) - imap.equivalent(e.base_voltage_V)
         return self.result.dc_gain_N_per_V * e.step_V / du
 
+    advisories: list[str] = field(default_factory=list)
+    """Warnings from before the experiment (the simulator's release check)."""
+
+    def failures(self) -> list[str]:
+        """The fit's quality checks that fail (``gripperd.identify.failed_checks``): a
+        non-empty list means the fit must not be used."""
+        return failed_checks(self.result)
+
     def warnings(self) -> list[str]:
-        out = list(self.result.notes)
+        out = list(self.advisories) + list(self.result.notes)
+        e = self.experiment
+        if e.skipped_ticks:
+            jumps, worst = e.skips
+            out.append(f"the loop skipped {e.skipped_ticks} deadlines in the record ({jumps} jumps "
+                       f"of t_s, up to {worst} periods): the fit ran on the true tick grid")
         if self.min_force_N < 0.0:
             out.append(f"the fitted response dips to {self.min_force_N * 1e6:.2f} uN after a down"
                        " step: a real jaw would let go of the ball (use a smaller step or a "
@@ -167,6 +200,11 @@ class IdentificationRun:
             "gain_referred_to_input_map_N_per_V": self.gain_referred_to_input_map_N_per_V,
             "input_linearisation": self.cfg.design.input_linearisation,
             "fit": r.summary(),
+            "skipped_ticks": e.skipped_ticks,
+            "skip_jumps": e.skips[0],
+            "largest_skip_ticks": e.skips[1],
+            "failed_checks": self.failures(),
+            "trustworthy": not self.failures(),
             "warnings": self.warnings(),
         }
         if self.truth is not None:
@@ -300,19 +338,25 @@ def run_experiment(d: Driver, plan: Plan, v0: float, dv_bound: float) -> Experim
         d.wait_for(lambda r: r["state"] == State.IDLE, now, round(RELEASE_LIMIT_S * rate), "IDLE")
     base = v0 + dv
     u = rows["voltage_cmd_V"] - base
+    tick = np.rint(np.asarray(rows["t_s"], dtype=float) * rate).astype(np.int64)
+    if np.any(np.diff(tick) < 1):
+        raise ExperimentError("the telemetry's t_s does not increase tick by tick")
     return Experiment(
         dv_V=np.asarray(u, dtype=float), force_N=np.asarray(rows["force_meas_N"], dtype=float),
         force_ifm_N=np.asarray(rows["force_ifm_N"], dtype=float), first_seq=first,
         operating_voltage_V=v0, grip_voltage_V=v_grip, base_voltage_V=base, step_V=plan.step_V,
-        steps=int(np.count_nonzero(np.diff(u))), rate_Hz=rate)
+        steps=int(np.count_nonzero(np.diff(u))), rate_Hz=rate, tick=tick)
 
 
 def fit(e: Experiment, noise_std_N: float | None, input_noise_std_V: float | None,
-        with_truth: bool) -> IdentificationResult:
-    """The OE fit of an experiment's record (the interferometer as the true force, if asked)."""
+        with_truth: bool, cfg: Config | None = None) -> IdentificationResult:
+    """The OE fit of an experiment's record (the interferometer as the true force, if asked)
+    on its true tick grid, through the chain ``cfg``'s design model adds (``known_chain``)."""
     truth = e.force_ifm_N if with_truth and np.all(np.isfinite(e.force_ifm_N)) else None
+    chain = known_chain(cfg)[0] if cfg is not None else None
     return identify(e.dv_V, e.force_N, e.rate_Hz, noise_std_N=noise_std_N,
-                    input_noise_std_V=input_noise_std_V, force_true_N=truth)
+                    input_noise_std_V=input_noise_std_V, force_true_N=truth, tick=e.tick,
+                    chain=chain)
 
 
 def _noise(cfg: Config) -> tuple[float, float]:
@@ -407,7 +451,7 @@ def identify_on_daemon(client: Any, sub: Any, step_V: float = DEFAULT_STEP_V,
     e = run_experiment(drv, plan, cfg.design.operating_voltage_V,
                        2.0 * cfg.design.voltage_bound_V)
     meas, inp = _noise(cfg)
-    result = fit(e, meas, inp, with_truth=False)
+    result = fit(e, meas, inp, with_truth=False, cfg=cfg)
     return IdentificationRun(result, e, cfg, f"gripperd at {client.endpoint}")
 
 
@@ -458,5 +502,31 @@ def format_run(run: IdentificationRun) -> str:
         f"{r.drift_N_per_s * 1e6:+.4f} +- {r.drift_std_N_per_s * 1e6:.4f} uN/s (fitted)",
         f"  min force    {run.min_force_N * 1e6:.2f} uN (fitted response)",
     ]
+    jumps, worst = e.skips
+    lines.append(f"  loop time    {e.skipped_ticks} deadlines skipped in the record "
+                 f"({jumps} jumps of t_s, largest {worst} periods)")
     lines += [f"  WARNING      {w}" for w in run.warnings()]
+    lines += [f"  FAILED       {f}" for f in run.failures()]
     return "\n".join(lines)
+
+
+def release_dip_N(cfg: Config, step_V: float, grip_N: float,
+                  static_force: Callable[[float], float]) -> float:
+    """The smallest force an open-loop down step of ``step_V`` back to the grip voltage takes
+    the jaw to: grip_N - (r - 1) dF, with dF the step's static force change on
+    ``static_force`` (a rig's curve, N of V) and r the configured model's step-response peak
+    over its DC gain (~1.9: eq 17's modes overshoot ~90 %).  Below 0 N a real jaw lets go."""
+    from gripperd.physics import published_model
+
+    m = published_model(cfg.published_model)
+    x, peak = np.zeros((m.A.shape[0], 1)), 0.0
+    for _ in range(round(DEFAULT_HOLD_S / m.dt)):  # the unit step response's peak
+        x = m.A @ x + m.B
+        peak = max(peak, float((m.C @ x)[0, 0]))
+    lo, hi = cfg.design.operating_voltage_V, cfg.limits.voltage_max_V
+    for _ in range(60):  # the grip voltage on the static curve
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if static_force(mid) < grip_N else (lo, mid)
+    v = 0.5 * (lo + hi)
+    df = static_force(v + step_V) - static_force(v)
+    return grip_N - (peak / m.dc_gain() - 1.0) * df

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +25,7 @@ from gripperd.identification_run import (
     Plan,
     _first_hit,
     fit,
+    release_dip_N,
     run_experiment,
 )
 from gripperd.physics import published_model
@@ -95,19 +97,35 @@ class SimDriver:
         return rows[first:last + 1]
 
 
+def true_modes(rig: Any, cfg: Config) -> list[list[float]]:
+    """(Hz, damping) of the rig's own modes: eq 17's on the design-model plant, the linearised
+    contact chain's on the truth plant (drivers/truth.py)."""
+    if hasattr(rig, "contact_modes"):
+        return [[float(f), float(z)] for f, z in rig.contact_modes()]
+    return [list(m) for m in published_model(cfg.published_model).modes()]
+
+
 def identify_in_simulation(cfg: Config, seed: int | None = None, step_V: float = DEFAULT_STEP_V,
                            repeats: int = DEFAULT_REPEATS, hold_s: float = DEFAULT_HOLD_S,
                            grip_N: float = DEFAULT_GRIP_N, **rig_kw: Any) -> IdentificationRun:
     """The experiment on the simulated rig through the loop engine, and the fit; ``truth``
     holds the rig's own small-signal figures over the step applied."""
     b = LockstepHarness.build(cfg, seed, **rig_kw)
+    advisories = []
+    dip = release_dip_N(cfg, step_V, grip_N, b.rig.static_force)
+    if dip < 0.0:
+        msg = (f"a {step_V:g} V open-loop down step from a {grip_N * 1e6:g} uN grip would dip to "
+               f"{dip * 1e6:.1f} uN: a real jaw would let go of the ball (the simulated rig "
+               f"stays in contact); the default step is {DEFAULT_STEP_V:g} V")
+        warnings.warn(msg, stacklevel=2)
+        advisories.append(msg)
     plan = Plan(step_V=step_V, repeats=repeats, hold_s=hold_s, grip_N=grip_N)
     e = run_experiment(SimDriver(b), plan, cfg.design.operating_voltage_V,
                        2.0 * cfg.design.voltage_bound_V)
     rig = b.rig
     meas = rig.measurement_noise_std_V * cfg.sensing.sensitivity_N_per_V
     inp = math.sqrt(cfg.noise.input_variance_V2) if rig.noise_profile != "none" else 0.0
-    result = fit(e, meas, inp, with_truth=True)
+    result = fit(e, meas, inp, with_truth=True, cfg=cfg)
     v, dv = e.base_voltage_V, e.step_V
     phi = rig.static_force
     h = 1e-3
@@ -115,10 +133,12 @@ def identify_in_simulation(cfg: Config, seed: int | None = None, step_V: float =
         "dc_gain_N_per_V": (phi(v + dv) - phi(v)) / dv,
         "tangent_gain_at_base_N_per_V": (phi(v + h) - phi(v)) / h,
         "eq17_dc_gain_N_per_V": published_model(cfg.published_model).dc_gain(),
-        "modes": [list(m) for m in published_model(cfg.published_model).modes()],
+        "modes": true_modes(rig, cfg),
         "measurement_noise_std_N": meas,
+        "plant": cfg.sim.plant,
     }
-    return IdentificationRun(result, e, cfg, f"simulation (seed {rig.seed}, noise "
-                             f"{rig.noise_profile})", truth, bench=b)
+    return IdentificationRun(result, e, cfg, f"simulation (seed {rig.seed}, {cfg.sim.plant} "
+                             f"plant, noise {rig.noise_profile})", truth, bench=b,
+                             advisories=advisories)
 
 

@@ -217,6 +217,24 @@ def _simulate(theta: np.ndarray, u: np.ndarray, rate_Hz: float) -> np.ndarray:
     return _response(theta, u, rate_Hz) + theta[9] * (np.arange(u.size) / rate_Hz)
 
 
+def chain_filter(chain: tuple[np.ndarray, np.ndarray] | None, u: np.ndarray) -> np.ndarray:
+    """The input through the known chain around the identified model (``chain``: (b, a) in
+    q^-1, unit DC gain; None: none), from rest at u[0]."""
+    if chain is None:
+        return u
+    b, a = chain
+    return u[0] + scipy.signal.lfilter(b, a, u - u[0])
+
+
+def on_grid(tick: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The samples taken at the (increasing) ticks ``tick`` spread over the full tick grid, each
+    held until the next one (the actuator holds the voltage last written over ticks the loop
+    skipped): (the values on the grid, the grid positions of the samples)."""
+    pos = np.asarray(tick, dtype=np.int64) - int(tick[0])
+    held = np.searchsorted(pos, np.arange(int(pos[-1]) + 1), side="right") - 1
+    return np.asarray(values, dtype=float)[held], pos
+
+
 def _to_free(theta: np.ndarray) -> np.ndarray:
     """The unconstrained parameters: log of the frequencies, logit of the damping ratios (so
     that every iterate is a stable, underdamped pair)."""
@@ -367,13 +385,21 @@ def _theta_from_poly(a: np.ndarray, b: np.ndarray, rate_Hz: float,
 
 def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
              noise_std_N: float | None = None, input_noise_std_V: float | None = None,
-             force_true_N: np.ndarray | None = None) -> IdentificationResult:
+             force_true_N: np.ndarray | None = None, tick: np.ndarray | None = None,
+             chain: tuple[np.ndarray, np.ndarray] | None = None) -> IdentificationResult:
     """Fit the 4th-order OE model to (u, y) sampled at ``rate_Hz``; see the module docstring.
 
     The record should start at rest (the fit assumes the steady state of the first level, taken
     as u = 0: start it a few time constants after the voltage was last changed).
     ``noise_std_N`` (the sensor's), ``input_noise_std_V`` and ``force_true_N`` only feed the
     quality figures.
+
+    ``tick``: the tick index of each sample (the telemetry's t_s times the rate), when the loop
+    skipped deadlines: the model runs over the full tick grid with each input held until the
+    next sample (what the actuator did) and is compared at the ticks present.  ``chain``: the
+    known dynamics around the identified model, (b, a) in q^-1 with unit DC gain (the transport
+    delay, amplifier and sensor filter the design model adds, ``known_chain``), applied to the
+    input; the identified model is then the plant between them, as the design needs it.
     """
     u = np.asarray(dv_V, dtype=float).ravel()
     u = u - u[0] if u.size else u  # the record starts at rest: its first level is u = 0
@@ -388,9 +414,20 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
     if span <= 0.0:
         raise IdentificationError("the input does not change: nothing to identify")
     n_samples = u.size
+    u_rec = u
+    if tick is not None:
+        tick = np.asarray(tick, dtype=np.int64).ravel()
+        if tick.shape != u.shape or np.any(np.diff(tick) < 1):
+            raise IdentificationError("the tick indices must increase, one per sample")
+        u, pos = on_grid(tick, u)
+        y_grid = np.interp(np.arange(u.size), pos, y)  # the start's ARX only
+    else:
+        pos = np.arange(u.size)
+        y_grid = y
+    u = chain_filter(chain, u)
     # starting estimate: ARX + Steiglitz-McBride, from the data only
-    a, b = _steiglitz_mcbride(u, y, ORDER, SM_ITERATIONS)
-    offset0 = float(np.mean(y[u == u[0]][:50]))
+    a, b = _steiglitz_mcbride(u, y_grid, ORDER, SM_ITERATIONS)
+    offset0 = float(np.mean(y[u_rec == u_rec[0]][:50]))
     start = _theta_from_poly(a, b, rate_Hz, offset0)
     starts: list[np.ndarray] = []
     start_modes: tuple[tuple[float, float], ...] = ()
@@ -428,21 +465,26 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
             t[k + 2 * dom] = t[k + 2 * other] = half
         starts.append(t)
     def residual(p: np.ndarray) -> np.ndarray:
-        return _simulate(_from_free(p), u, rate_Hz) - y
+        return _simulate(_from_free(p), u, rate_Hz)[pos] - y
 
     best = None
     best_theta = None
-    for t0 in starts:
+
+    def run(t0: np.ndarray) -> None:
+        nonlocal best, best_theta
         sol = scipy.optimize.least_squares(residual, _to_free(t0), method="lm", x_scale="jac",
                                            xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=MAX_NFEV)
-        t = _from_free(sol.x)
         if best is None or sol.cost < best.cost:
-            best, best_theta = sol, t
+            best, best_theta = sol, _from_free(sol.x)
+
+    for t0 in starts:
+        run(t0)
+    assert best is not None and best_theta is not None
     assert best is not None and best_theta is not None
     theta = best_theta
     jac = best.jac / _free_derivative(best.x)  # d residual / d theta
     res = best.fun
-    yhat = _response(theta, u, rate_Hz) / SCALE
+    yhat = _response(theta, u, rate_Hz)[pos] / SCALE
     dof = max(1, n_samples - theta.size)
     s2 = float(res @ res) / dof
     try:
@@ -464,7 +506,7 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
                        float(math.sqrt(max(0.0, cov[2 * i + 1, 2 * i + 1]))),
                        _section_dc(theta, i, rate_Hz) / SCALE) for i in order)
     model = modal_model(theta, rate_Hz)
-    quality = _quality(u, y / SCALE, (res + y) / SCALE, yhat, res / SCALE, model, noise_std_N,
+    quality = _quality(u_rec, y / SCALE, (res + y) / SCALE, yhat, res / SCALE, model, noise_std_N,
                        input_noise_std_V, force_true_N)
     notes = []
     if quality.input_xcorr_max > quality.whiteness_band:
@@ -618,3 +660,74 @@ def proposal_toml(result: IdentificationResult, cfg: Config,
         "",
     ]
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the known chain
+
+
+def known_chain(cfg: Config) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+    """The dynamics the design model adds around the identified plant (``[design]``
+    transport_delay_samples, amplifier_bandwidth_Hz, sensor_filter_Hz; gripperd/design.py's
+    ``augmented_plant``) as one SISO filter (b, a) in q^-1 of unit DC gain, and its
+    description; (None, "none") when the configuration adds nothing.
+
+    Built as ``augmented_plant`` of a one-tick delay (A = 0, B = C = 1) from the input to the
+    measurement row, advanced by that tick: SISO linear blocks in series commute, so filtering
+    the input by it and fitting the sections on the result fits the plant the design
+    augments."""
+    from gripperd.design import augmented_plant
+
+    unit = StateSpace(np.zeros((1, 1)), np.ones((1, 1)), np.ones((1, 1)), 1.0 / cfg.loop.rate_Hz)
+    plant, _, cm, notes = augmented_plant(cfg, unit)
+    if not notes:
+        return None, "none"
+    num, den = scipy.signal.ss2tf(plant.A, plant.B, cm, np.zeros((1, 1)))
+    num = np.real(np.atleast_2d(num)[0])
+    b = num[1:]  # H(z) = q^-1 chain(z), proper: num[0] is 0; chain = H one tick ahead
+    dc = float(np.sum(b) / np.sum(den))
+    return (b / dc, np.asarray(den, dtype=float)), ", ".join(notes)
+
+
+# --------------------------------------------------------------------------- the checks
+
+MAX_LAGS_OUTSIDE = 3
+"""Whiteness: at most 3 of the 25 lags outside the 99 % band (0.25 expected for white noise;
+3 or more has a probability below 0.2 %)..."""
+MIN_LJUNG_BOX_P = 1e-3
+"""... and a Ljung-Box p-value of at least 0.001."""
+MAX_RESIDUAL_TO_NOISE = 1.2
+"""The residual's std at most 1.2 x the expected noise's."""
+MAX_FREQUENCY_SE = 0.005
+MAX_DAMPING_SE = 0.1
+MAX_GAIN_SE = 0.005
+"""Relative standard errors allowed: 0.5 % for each frequency and the DC gain, 10 % for each
+damping ratio."""
+
+
+def failed_checks(result: IdentificationResult) -> list[str]:
+    """The fit's own quality checks that fail (empty: the fit is trustworthy): a residual that
+    is not white, larger than the noise, or parameters the data do not pin down."""
+    q = result.quality
+    out = []
+    if q.whiteness_outside > MAX_LAGS_OUTSIDE or q.ljung_box_p < MIN_LJUNG_BOX_P:
+        out.append(f"the residual is not white ({q.whiteness_outside} of {WHITENESS_LAGS} lags "
+                   f"outside the 99 % band, Ljung-Box p {q.ljung_box_p:.2g}): the model does not "
+                   "explain the response")
+    if q.residual_to_noise is not None and not q.residual_to_noise <= MAX_RESIDUAL_TO_NOISE:
+        out.append(f"the residual is {q.residual_to_noise:.2f} x the expected noise (at most "
+                   f"{MAX_RESIDUAL_TO_NOISE:g})")
+    for j, m in enumerate(result.modes):
+        if not m.frequency_std_Hz <= MAX_FREQUENCY_SE * m.frequency_Hz:
+            out.append(f"mode {j + 1}'s frequency has a standard error of "
+                       f"{100 * m.frequency_std_Hz / m.frequency_Hz:.2g} % (at most "
+                       f"{100 * MAX_FREQUENCY_SE:g} %)")
+        if not m.damping_std <= MAX_DAMPING_SE * m.damping:
+            out.append(f"mode {j + 1}'s damping ratio has a standard error of "
+                       f"{100 * m.damping_std / m.damping:.2g} % (at most "
+                       f"{100 * MAX_DAMPING_SE:g} %)")
+    g = abs(result.dc_gain_N_per_V)
+    if not result.dc_gain_std_N_per_V <= MAX_GAIN_SE * g:
+        out.append(f"the DC gain has a standard error of "
+                   f"{100 * result.dc_gain_std_N_per_V / max(g, 1e-300):.2g} % (at most "
+                   f"{100 * MAX_GAIN_SE:g} %)")
+    return out

@@ -29,6 +29,7 @@ from gripperd.identification_run import (
 from gripperd.identification_sim import identify_in_simulation
 from gripperd.identify import (
     IdentificationError,
+    failed_checks,
     identify,
     modal_model,
     proposal_toml,
@@ -139,25 +140,23 @@ def sim_run(request, sim_cfg) -> IdentificationRun:
 
 
 def test_simulation_recovers_the_rigs_small_signal_model(sim_run):
-    """Acceptance: DC gain within 3 % of the rig's own small-signal gain at the operating point
-    and step used; both modes within 3 % of eq 17's."""
+    """Acceptance: DC gain and both modes' frequencies within 1 % of the rig's own small-signal
+    figures at the operating point and step used (the default 5 V), damping ratios within 10 %;
+    the fit passes its own checks."""
     r, t, e = sim_run.result, sim_run.truth, sim_run.experiment
     assert t is not None
     # the operating point: steps up from the grip voltage, not from V_in0
-    assert 68.0 < e.base_voltage_V < 69.0 and e.step_V == 10.0 and e.steps == 20
+    assert 68.0 < e.base_voltage_V < 69.0 and e.step_V == 5.0 and e.steps == 40
     phi = sim_run.bench.rig.static_force
-    secant = (phi(e.base_voltage_V + 10.0) - phi(e.base_voltage_V)) / 10.0
+    secant = (phi(e.base_voltage_V + 5.0) - phi(e.base_voltage_V)) / 5.0
     assert t["dc_gain_N_per_V"] == secant
-    assert secant == pytest.approx(1.3275e-6, rel=0.005)  # +20 % on eq 17's 1.1084 uN/V
-    assert r.dc_gain_N_per_V == pytest.approx(secant, rel=0.03)
-    for fitted, f0 in zip(r.modes, EQ17_MODES_HZ, strict=True):
-        assert fitted.frequency_Hz == pytest.approx(f0, rel=0.03)
-    # reported here, and much tighter than the acceptance (docs: standard errors ~0.15 %)
+    assert secant == pytest.approx(1.288e-6, rel=0.005)  # +16 % on eq 17's 1.1084 uN/V
     assert r.dc_gain_N_per_V == pytest.approx(secant, rel=0.003)
     for fitted, f0 in zip(r.modes, EQ17_MODES_HZ, strict=True):
-        assert fitted.frequency_Hz == pytest.approx(f0, rel=0.005)
-    assert r.modes[0].damping == pytest.approx(0.0324, rel=0.2)
-    assert r.modes[1].damping == pytest.approx(0.0174, rel=0.2)
+        assert fitted.frequency_Hz == pytest.approx(f0, rel=0.01)
+    assert r.modes[0].damping == pytest.approx(0.0324, rel=0.1)
+    assert r.modes[1].damping == pytest.approx(0.0174, rel=0.1)
+    assert sim_run.failures() == [] and sim_run.advisories == []
 
 
 def test_simulation_fit_quality_is_sane(sim_run):
@@ -170,9 +169,25 @@ def test_simulation_fit_quality_is_sane(sim_run):
     # the fit referred to the configured (static) input map is eq 17's gain: the rig and the
     # map share the static model
     assert sim_run.gain_referred_to_input_map_N_per_V == pytest.approx(1.1084e-6, rel=0.01)
-    # a 10 V down step from 78.5 V with ~90 % overshoot takes the force below 0: warned
-    assert sim_run.min_force_N < 0 and any("let go" in w for w in sim_run.warnings())
+    # a 5 V down step keeps ~4 uN on the ball (the default: bench and simulator alike)
+    assert sim_run.min_force_N > 3e-6 and not any("let go" in w for w in sim_run.warnings())
     json.dumps(sim_run.summary())
+
+
+def test_simulation_warns_of_a_step_that_lets_go(sim_cfg):
+    """The paper's 10 V: the open-loop down step overshoots below 0 N, warned before the run
+    (and by the fitted response after it)."""
+    with pytest.warns(UserWarning, match="let go of the ball"):
+        run = identify_in_simulation(sim_cfg, seed=0, step_V=10.0, repeats=2)
+    assert run.min_force_N < 0 and sum("let go" in w for w in run.warnings()) == 2
+
+
+def test_bench_and_simulator_share_the_step_default():
+    from gripperd.identification_run import DEFAULT_STEP_V
+
+    args = ctl.build_parser().parse_args(["identify"])
+    assert args.step is None and DEFAULT_STEP_V == 5.0  # cmd_identify: None -> DEFAULT_STEP_V
+    assert identify_in_simulation.__defaults__[1] == DEFAULT_STEP_V
 
 
 def test_simulation_noise_free_is_exact(sim_cfg):
@@ -198,8 +213,43 @@ def test_simulation_sensor_drift_is_fitted(sim_cfg):
 
 
 def test_simulation_step_beyond_the_hold_bound_is_refused(sim_cfg):
-    with pytest.raises(ExperimentError, match="hold_voltage allows"):
+    with pytest.raises(ExperimentError, match="hold_voltage allows"), \
+            pytest.warns(UserWarning, match="let go"):
         identify_in_simulation(sim_cfg, seed=0, step_V=15.0, repeats=1)
+
+
+def _skip_deadlines(e, jumps: int = 95, seed: int = 3) -> np.ndarray:
+    """Indices kept of a lockstep record with ``jumps`` runs of 1-10 ticks removed (a host
+    clock skipping deadlines: the plant ran on under the held voltage, so only runs inside a
+    level are removed, as the actuator then held the level anyway)."""
+    rng = np.random.default_rng(seed)
+    keep = np.ones(e.dv_V.size, bool)
+    change = np.flatnonzero(np.diff(e.dv_V) != 0) + 1
+    done = 0
+    while done < jumps:
+        start, length = int(rng.integers(100, e.dv_V.size - 20)), int(rng.integers(1, 11))
+        if np.any((change >= start) & (change < start + length + 1)) or not keep[start - 1]:
+            continue
+        keep[start:start + length] = False
+        done += 1
+    return np.flatnonzero(keep)
+
+
+def test_fit_uses_the_true_tick_grid(sim_run):
+    """A record with 95 skipped-deadline gaps (up to 10 ticks): fitted on the tick grid it
+    stays within the bounds; taken as contiguous it does not."""
+    e, t = sim_run.experiment, sim_run.truth
+    keep = _skip_deadlines(e)
+    assert e.tick is not None and e.dv_V.size - keep.size > 400
+    args = (e.dv_V[keep], e.force_N[keep], e.rate_Hz)
+    r = identify(*args, noise_std_N=SENSOR_NOISE_N, tick=e.tick[keep])
+    assert r.dc_gain_N_per_V == pytest.approx(t["dc_gain_N_per_V"], rel=0.01)
+    for m, (f0, z0) in zip(r.modes, t["modes"], strict=True):
+        assert m.frequency_Hz == pytest.approx(f0, rel=0.01)
+        assert m.damping == pytest.approx(z0, rel=0.1)
+    assert failed_checks(r) == []
+    blind = identify(*args, noise_std_N=SENSOR_NOISE_N)
+    assert failed_checks(blind)  # the gaps show: refused
 
 
 def test_identify_scenario_json():
@@ -266,7 +316,7 @@ def test_client_procedure_on_an_in_process_daemon(sim_cfg):
     assert e.steps == 8 and 68.0 < e.base_voltage_V < 69.0
     assert r.samples >= 8 * 800
     phi = fake.rig.static_force
-    secant = (phi(e.base_voltage_V + 10.0) - phi(e.base_voltage_V)) / 10.0
+    secant = (phi(e.base_voltage_V + 5.0) - phi(e.base_voltage_V)) / 5.0
     assert r.dc_gain_N_per_V == pytest.approx(secant, rel=0.03)
     for fitted, f0 in zip(r.modes, EQ17_MODES_HZ, strict=True):
         assert fitted.frequency_Hz == pytest.approx(f0, rel=0.03)
@@ -308,12 +358,11 @@ def test_gripperctl_identify_against_the_daemon(tmp_path, capsys):
         assert cmd_sock.exists(), proc.stderr.read() if proc.poll() is not None else "no socket"
         out = tmp_path / "proposal.toml"
         code = ctl.main(["--endpoint", f"ipc://{cmd_sock}", "--telemetry", f"ipc://{tlm_sock}",
-                         "--timeout", "5", "identify", "--repeats", "3", "--out", str(out),
-                         "--json"])
+                         "--timeout", "5", "identify", "--out", str(out), "--json"])
         stdout, stderr = capsys.readouterr()
         assert code == 0, stderr
         s = json.loads(stdout)
-        assert s["proposal"] == str(out) and s["steps"] == 6
+        assert s["proposal"] == str(out) and s["steps"] == 40 and s["trustworthy"]
         fit = s["fit"]
         # the truth: the daemon's simulated rig's secant gain over the step actually applied
         rig = SimRig(load_config(cfg), noise_profile="none")
