@@ -877,10 +877,15 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
-    from gripperd.identification_run import ExperimentError, format_run, identify_on_daemon
+    from gripperd.identification_run import (
+        DEFAULT_STEP_V,
+        ExperimentError,
+        format_run,
+        identify_on_daemon,
+    )
     from gripperd.identify import IdentificationError, proposal_toml
 
-    step = _value(parse_voltage, args.step)
+    step = DEFAULT_STEP_V if args.step is None else _value(parse_voltage, args.step)
     if not (math.isfinite(step) and step > 0):
         raise UsageError(f"--step must be a positive voltage, not {args.step!r}")
     out = _writable(Path(args.out)) if args.out is not None else None
@@ -894,6 +899,15 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                      telemetry_wait_s=max(TELEMETRY_WAIT_S, args.timeout))
         except (ExperimentError, IdentificationError) as exc:
             raise CommandFailed(str(exc)) from None
+    failed = run.failures()
+    if failed:  # the figures for the record, no proposal, one line on stderr, exit status 1
+        if args.json:
+            _print_json({**run.summary(), "proposal": None})
+        else:
+            print(format_run(run))
+        raise CommandFailed(f"identification refused: {failed[0]}"
+                            + (f" (and {len(failed) - 1} more failed checks)"
+                               if len(failed) > 1 else ""))
     if out is not None:
         try:
             out.write_text(proposal_toml(run.result, run.cfg, run.context()))
@@ -1173,12 +1187,12 @@ def build_parser() -> argparse.ArgumentParser:
             "steps up from the grip voltage (the estimator running), least-squares output-error "
             "fit of DC gain and modes, fit quality, and a [published_model] proposal; releases "
             "at the end")
-    p.add_argument("--step", default="5", metavar="VOLTS",
-                   help="the voltage step, e.g. 5, 5V or 5000mV (default: 5 V; the paper used "
-                        "10 V, whose open-loop down-step overshoots below zero force, i.e. "
-                        "would let go of the ball on the bench; the simulator uses 10 V)")
-    p.add_argument("--repeats", type=_positive_int, default=10, metavar="N",
-                   help="up/down step pairs, 40 ms per level (default: 10)")
+    p.add_argument("--step", default=None, metavar="VOLTS",
+                   help="the voltage step, e.g. 5, 5V or 5000mV (default: 5 V, as in the "
+                        "simulator; the paper used 10 V, whose open-loop down-step overshoots "
+                        "below zero force, i.e. would let go of the ball on the bench)")
+    p.add_argument("--repeats", type=_positive_int, default=20, metavar="N",
+                   help="up/down step pairs, 40 ms per level (default: 20)")
     p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
                    help="write the fitted model as a [published_model] TOML fragment")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
