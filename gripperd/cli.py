@@ -73,7 +73,17 @@ def cmd_design(args: argparse.Namespace) -> int:
                              "supports; use a faster DAQ link or smaller blocks")
         cfg = cfg.model_copy(update={"design": cfg.design.model_copy(
             update={"transport_delay_samples": delay})})
-    d = design(cfg)
+    if args.model is not None:  # an identification's [published_model] proposal
+        from gripperd.retune import ModelError, adopt_model
+
+        try:
+            cfg, d = adopt_model(cfg, args.model.read_text())
+        except OSError as exc:
+            raise UsageError(f"cannot read {str(args.model)!r}: {exc}") from None
+        except ModelError as exc:
+            raise UsageError(f"{args.model}: {exc}") from None
+    else:
+        d = design(cfg)
     if args.show_tick:
         print(tick_source(cfg, d), end="")
         return 0
@@ -242,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "fused GRIP step) instead of the report")
     p.add_argument("--measure-delay", action="store_true",
                    help="measure the bench DAQ's transport delay (HV disarmed) and design for it")
+    p.add_argument("--model", type=Path, default=None, metavar="PROPOSAL.toml",
+                   help="design on this [published_model] proposal (gripperctl identify --out) "
+                        "instead of the configured model, validated strictly")
 
     # handled in main() before parsing: listed here for --help only
     sub.add_parser("emulate", help="the DAQ emulator on a pty, backed by the simulated rig "

@@ -883,7 +883,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         format_run,
         identify_on_daemon,
     )
-    from gripperd.identify import IdentificationError, proposal_toml
+    from gripperd.identify import IdentificationError
 
     step = DEFAULT_STEP_V if args.step is None else _value(parse_voltage, args.step)
     if not (math.isfinite(step) and step > 0):
@@ -910,7 +910,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                                if len(failed) > 1 else ""))
     if out is not None:
         try:
-            out.write_text(proposal_toml(run.result, run.cfg, run.context()))
+            out.write_text(run.proposal())
         except OSError as exc:
             raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
     if args.json:

@@ -231,6 +231,24 @@ class IdentificationRun:
                 f"scale C by {factor:.5f}")
         return ctx
 
+    @property
+    def input_scale(self) -> float:
+        """The factor on C that refers the fitted model (volts at the operating point) to the
+        configured input map (1 without one): the model the design then uses."""
+        if self.cfg.design.input_linearisation == "none":
+            return 1.0
+        return self.gain_referred_to_input_map_N_per_V / self.result.dc_gain_N_per_V
+
+    def proposal(self) -> str:
+        """The ``[published_model]`` proposal, referred to the configured input map, so that it
+        can be adopted as the design model as it is (``gripperd design --model``, an
+        ``extends`` chain, ``gripperctl retune``)."""
+        from gripperd.identify import proposal_toml
+
+        ctx = self.context()
+        ctx.pop("caution", None)
+        return proposal_toml(self.result, self.cfg, ctx, input_scale=self.input_scale)
+
     def _hold_ms(self) -> float:
         e = self.experiment
         return 1e3 * e.dv_V.size / max(1, e.steps) / e.rate_Hz

@@ -499,11 +499,14 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
         tm[k] -= h
         grad[k] = (_dc(tp, rate_Hz) - _dc(tm, rate_Hz)) / (2 * h)
     dc = _dc(theta, rate_Hz) / SCALE
-    dc_std = float(math.sqrt(max(0.0, grad @ cov @ grad))) / SCALE
+    dc_var = float(grad @ cov @ grad)
+    dc_std = (math.sqrt(max(0.0, dc_var)) if math.isfinite(dc_var) else math.nan) / SCALE
     order = sorted(range(2), key=lambda i: theta[2 * i])
+    def se(v: float) -> float:  # a singular Jacobian's NaN stays NaN (max(0, nan) is 0)
+        return math.nan if not math.isfinite(v) else math.sqrt(max(0.0, v))
+
     modes = tuple(Mode(float(theta[2 * i]), float(theta[2 * i + 1]),
-                       float(math.sqrt(max(0.0, cov[2 * i, 2 * i]))),
-                       float(math.sqrt(max(0.0, cov[2 * i + 1, 2 * i + 1]))),
+                       se(cov[2 * i, 2 * i]), se(cov[2 * i + 1, 2 * i + 1]),
                        _section_dc(theta, i, rate_Hz) / SCALE) for i in order)
     model = modal_model(theta, rate_Hz)
     quality = _quality(u_rec, y / SCALE, (res + y) / SCALE, yhat, res / SCALE, model, noise_std_N,
@@ -594,7 +597,7 @@ def _fmt(x: float) -> str:
 
 
 def proposal_toml(result: IdentificationResult, cfg: Config,
-                  context: dict[str, Any] | None = None) -> str:
+                  context: dict[str, Any] | None = None, input_scale: float = 1.0) -> str:
     """A ``[published_model]`` TOML fragment holding the fitted model, fit quality as comments.
 
     When the configured model has eq 17's structure (two rotation blocks), the fitted model is
@@ -615,6 +618,9 @@ def proposal_toml(result: IdentificationResult, cfg: Config,
         basis = "B kept from the configuration (state coordinates unchanged)"
     else:
         basis = "B = [0, 1, 0, 1] (the configured model is not in eq 17's form)"
+    if input_scale != 1.0:  # referred to the configured input map: the design model itself
+        model = StateSpace(model.A, model.B, model.C * input_scale, model.dt)
+        basis += f"; C scaled by {input_scale:.6f} (referred to the configured input map)"
     q = result.quality
     cfg_model = StateSpace(a_cfg, b_cfg.reshape(-1, 1), np.array(pm.C).reshape(1, -1),
                            1.0 / pm.sample_rate_Hz)
@@ -697,6 +703,8 @@ MIN_LJUNG_BOX_P = 1e-3
 """... and a Ljung-Box p-value of at least 0.001."""
 MAX_RESIDUAL_TO_NOISE = 1.2
 """The residual's std at most 1.2 x the expected noise's."""
+MAX_DAMPING = 0.5
+"""A fitted mode damped more than this is not one of the lightly damped modes of eq 17."""
 MAX_FREQUENCY_SE = 0.005
 MAX_DAMPING_SE = 0.1
 MAX_GAIN_SE = 0.005
@@ -717,6 +725,9 @@ def failed_checks(result: IdentificationResult) -> list[str]:
         out.append(f"the residual is {q.residual_to_noise:.2f} x the expected noise (at most "
                    f"{MAX_RESIDUAL_TO_NOISE:g})")
     for j, m in enumerate(result.modes):
+        if not m.damping < MAX_DAMPING:
+            out.append(f"mode {j + 1} is not a resonance (damping ratio {m.damping:.3f}): the "
+                       "data do not show two modes")
         if not m.frequency_std_Hz <= MAX_FREQUENCY_SE * m.frequency_Hz:
             out.append(f"mode {j + 1}'s frequency has a standard error of "
                        f"{100 * m.frequency_std_Hz / m.frequency_Hz:.2g} % (at most "
