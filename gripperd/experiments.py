@@ -46,7 +46,7 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("calibrate", "gripperd.calibration_sim", "simulate_calibrate",
                "S_n against the interferometer on a truth plant whose sensitivity is off: true "
                "and calibrated S_n, the 10 uN grip before and after", plot=False),
-    Experiment("retune", "gripperd.identification_sim", "simulate_retune",
+    Experiment("retune", "gripperd.retune_sim", "simulate_retune",
                "identify on the simulated plant, adopt the proposal as the design model, the "
                "10 uN grip before and after, judged against the bounds", plot=False),
 )

@@ -12,8 +12,9 @@ import pytest
 
 from gripperd.config import load_config
 from gripperd.design import design
-from gripperd.identification_sim import identify_in_simulation, retune_in_simulation
+from gripperd.identification_sim import identify_in_simulation
 from gripperd.retune import ModelError, adopt_model
+from gripperd.retune_sim import retune_in_simulation
 from tests.conftest import SIM_PAPER as SIM
 
 
