@@ -336,7 +336,7 @@ def _arx(u: np.ndarray, y: np.ndarray, extra: list[np.ndarray],
     scale = np.linalg.norm(phi, axis=0)
     scale[scale == 0] = 1.0
     phi /= scale
-    theta = np.linalg.solve(phi.T @ phi, phi.T @ y[n:]) / scale
+    theta = np.linalg.lstsq(phi.T @ phi, phi.T @ y[n:], rcond=None)[0] / scale
     return np.concatenate([[1.0], theta[:n]]), np.concatenate([[0.0], theta[n:2 * n]])
 
 
@@ -426,7 +426,10 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
         y_grid = y
     u = chain_filter(chain, u)
     # starting estimate: ARX + Steiglitz-McBride, from the data only
-    a, b = _steiglitz_mcbride(u, y_grid, ORDER, SM_ITERATIONS)
+    try:
+        a, b = _steiglitz_mcbride(u, y_grid, ORDER, SM_ITERATIONS)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise IdentificationError(f"no starting estimate from the data ({exc})") from None
     offset0 = float(np.mean(y[u_rec == u_rec[0]][:50]))
     start = _theta_from_poly(a, b, rate_Hz, offset0)
     starts: list[np.ndarray] = []
