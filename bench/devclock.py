@@ -5,7 +5,7 @@
   were COBS-encoded before the run (one per blocking read, or one per OUTPUT/HEARTBEAT the host
   writes, as a device that is just ahead of the host) and swallows the OUTPUT frames.  What is
   measured against it is the driver's own cost: read and decode, the tick, encode and write.
-* the lockstep emulator (``drivers.emulator.DaqEmulator(cfg, lockstep=True)`` behind
+* the lockstep emulator (``gripperd.drivers.emulator.DaqEmulator(cfg, lockstep=True)`` behind
   `gripperd emulate --lockstep`, in its own process, over a pty): the whole bench path.
 * the driver before the cheap data path (``BASELINE_REV``, taken from git into a temporary
   package) against the same scripted link: before/after in one run.
@@ -32,14 +32,14 @@ from typing import Any
 
 import numpy as np
 
-from drivers import daq_protocol as dp
-from drivers.daq_protocol import CODE_MAX, Opcode
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import FrameType as T
-from drivers.hal import Rig
-from drivers.hvamp import AnalogHVAmp
-from drivers.sios import AbsentInterferometer
 from gripperd.config import Config, load_config
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.hal import Rig
+from gripperd.drivers.hvamp import AnalogHVAmp
+from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.harness import LockstepHarness
 from gripperd.supervisor import State
 
@@ -167,7 +167,7 @@ def driver_rig(cfg: Config, link: Any, daq_mod: Any = None) -> tuple[Rig, Any]:
     """The bench rig's clock, readout and amplifier on ``link`` (a serial factory), through
     ``daq_mod`` (drivers.daq, or the baseline's)."""
     if daq_mod is None:
-        from drivers import daq as daq_mod
+        from gripperd.drivers import daq as daq_mod
     hw = cfg.hardware
     hv_max = min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V)
     daq = daq_mod.SerialDaq(hw.daq, hv_max_V=hv_max,

@@ -43,13 +43,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drivers.hal import InterferometerStatus, Rig  # noqa: E402
 from gripperd import studies  # noqa: E402
 from gripperd.actuation import InputMap  # noqa: E402
 from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa: E402
 from gripperd.clocks import Histogram  # noqa: E402
 from gripperd.compensator import MatrixCompensator  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
+from gripperd.drivers.hal import InterferometerStatus, Rig  # noqa: E402
 from gripperd.harness import LockstepHarness  # noqa: E402
 from gripperd.safety import SafetyChain  # noqa: E402
 from gripperd.supervisor import State  # noqa: E402
@@ -489,7 +489,7 @@ def machine() -> dict:
         or "PREEMPT_RT" in platform.version(),
         "virtual_machine": hyp, "rt_bandwidth": loadgen.rt_throttling(),
         "python": platform.python_version(), "numpy": np.__version__,
-        "cobs_codec": __import__("drivers.cobs", fromlist=["CODEC"]).CODEC,
+        "cobs_codec": __import__("gripperd.drivers.cobs", fromlist=["CODEC"]).CODEC,
         "load_avg": os.getloadavg(), "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
 

@@ -2,9 +2,9 @@
 
     .venv/bin/python bench/soak.py [--seconds 600]        (make soak; SOAK_S=60 for a short one)
 
-The DAQ is ``drivers.emulator.DaqEmulator`` in lockstep (in this process, public API only); the
-daemon a real ``gripperd run`` on the device clock (config/rig.toml on the emulator's link).
-For ``--seconds``:
+The DAQ is ``gripperd.drivers.emulator.DaqEmulator`` in lockstep (in this process, public API
+only); the daemon a real ``gripperd run`` on the device clock (config/rig.toml on the emulator's
+link). For ``--seconds``:
 
 * grip / hold 2 s / release cycles;
 * a client flooding ``status`` at the documented per-client limit (``api.client_rate_Hz``);
@@ -42,9 +42,9 @@ import zmq
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from drivers.emulator import DaqEmulator  # noqa: E402
 from gripperd.client import Client, ClientError, DaemonTimeout, TelemetrySubscriber  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
+from gripperd.drivers.emulator import DaqEmulator  # noqa: E402
 
 RIG = ROOT / "config" / "rig.toml"
 FAULT_BOUND_S = 0.5  # injection -> status FAULT at 0 V (stall: the 0.1 s stall timeout first)

@@ -12,7 +12,7 @@
   The DAQ's sample clock paces the loop (``loop.clock = "device"``).
 
 The link driver knows nothing of amplifiers or of ``Config``; the amplifier sees the link only
-through ``drivers.hvamp.DacLink``.
+through ``gripperd.drivers.hvamp.DacLink``.
 """
 
 from __future__ import annotations
@@ -21,13 +21,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.daq import DaqReadout, DaqStats, DeviceClock, SerialDaq
-from drivers.hal import DriverError, Interferometer, Rig
-from drivers.hvamp import AnalogHVAmp, MDT69xSerial
-from drivers.hwconfig import HardwareParams, check_against
-from drivers.sios import open_interferometer
 from gripperd.clocks import HostClock
 from gripperd.config import Config
+from gripperd.drivers.daq import DaqReadout, DaqStats, DeviceClock, SerialDaq
+from gripperd.drivers.hal import DriverError, Interferometer, Rig
+from gripperd.drivers.hvamp import AnalogHVAmp, MDT69xSerial
+from gripperd.drivers.hwconfig import HardwareParams, check_against
+from gripperd.drivers.sios import open_interferometer
 
 SerialFactory = Callable[..., Any]
 
@@ -70,7 +70,7 @@ def build_rig(cfg: Config, **bench_kw: Any) -> BuiltRig:
         return BuiltRig(open_bench_rig(cfg, **bench_kw))
     if cfg.loop.clock == "device":
         raise DriverError('loop.clock = "device" needs a [hardware] table (config/rig.toml)')
-    from drivers.sim import SimRig
+    from gripperd.drivers.sim import SimRig
 
     sim = SimRig(cfg)
     if cfg.loop.clock == "sim":  # unpaced lockstep (tests): as fast as the CPU goes

@@ -41,12 +41,12 @@ from typing import Any
 
 import serial
 
-from drivers import daq_protocol as dp
-from drivers.daq_protocol import CODE_MAX, CODE_MIN, CODE_SPAN, NO_INDEX, Opcode
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import FrameType as T
-from drivers.hal import DriverError
-from drivers.hwconfig import DaqParams
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, CODE_SPAN, NO_INDEX, Opcode
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.hal import DriverError
+from gripperd.drivers.hwconfig import DaqParams
 
 SerialFactory = Callable[..., Any]
 POLL_S = 0.005

@@ -28,7 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from drivers.cobs import (  # noqa: F401 - cobs_decode: part of this module's interface
+from gripperd.drivers.cobs import (  # noqa: F401 - cobs_decode: part of this module's interface
     COBS_ERRORS,
     cobs_decode,
     cobs_decode_fast,

@@ -53,12 +53,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers import daq_protocol as dp
-from drivers.cobs import CobsError, cobs_decode
-from drivers.daq_protocol import CODE_MAX, CODE_MIN
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import FrameType as T
-from drivers.sim import SimRig
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.cobs import CobsError, cobs_decode
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.sim import SimRig
 
 FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
 LIBRARY = FIRMWARE_DIR / "build" / "host" / "libdaqfw.so"

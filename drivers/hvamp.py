@@ -28,15 +28,16 @@ from typing import Any, Protocol
 
 import serial
 
-from drivers.daq_protocol import CODE_MIN, CODE_SPAN
-from drivers.hal import DriverError
+from gripperd.drivers.daq_protocol import CODE_MIN, CODE_SPAN
+from gripperd.drivers.hal import DriverError
 
 _NUMBER = re.compile(r"[-+]?\d+(?:\.\d*)?(?:[eE][-+]?\d+)?")
 
 
 class DacLink(Protocol):
-    """What the analog amplifier needs of the link to the DAQ (``drivers.daq.SerialDaq`` is one):
-    the DAC's range and codes, the current sample, the output queue and the HV-enable line."""
+    """What the analog amplifier needs of the link to the DAQ (``gripperd.drivers.daq.SerialDaq``
+    is one): the DAC's range and codes, the current sample, the output queue and the HV-enable
+    line."""
 
     period_s: float
     dac_range_V: tuple[float, float]  # DAC output volts at the lowest and highest code

@@ -24,7 +24,7 @@ from pydantic import (
 )
 from pydantic_core import core_schema
 
-from drivers.ms3110 import Ms3110Calibration, MS3110Config
+from gripperd.drivers.ms3110 import Ms3110Calibration, MS3110Config
 
 if TYPE_CHECKING:
     from gripperd.config import Config

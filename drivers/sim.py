@@ -77,7 +77,8 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.simhal import (  # noqa: F401 - re-exported: the simulated HAL lives in simhal
+from gripperd.config import Config
+from gripperd.drivers.simhal import (  # noqa: F401 - re-exported: the simulated HAL lives in simhal
     FREE_TABLE_SEGMENTS,
     MAX_OMEGA_DT,
     MIN_SUBSTEPS,
@@ -93,7 +94,6 @@ from drivers.simhal import (  # noqa: F401 - re-exported: the simulated HAL live
     SimulatedBench,
     _slope_table,
 )
-from gripperd.config import Config
 from gripperd.physics import (
     Actuator,
     contact_static_curve,
@@ -130,11 +130,11 @@ class SimRig(SimulatedBench):
     """The simulated FT-G100 bench: nonlinear free actuator, Hammerstein eq-17 contact, noises.
 
     ``SimRig(cfg)`` with ``cfg.sim.plant == "truth"`` gives the truth plant instead
-    (``drivers.truth.TruthRig``: another ``SimulatedBench``, the same HAL objects)."""
+    (``gripperd.drivers.truth.TruthRig``: another ``SimulatedBench``, the same HAL objects)."""
 
     def __new__(cls, cfg: Config, *args: object, **kwargs: object) -> SimulatedBench:
         if cls is SimRig and cfg.sim.plant == "truth":
-            from drivers.truth import TruthRig
+            from gripperd.drivers.truth import TruthRig
 
             return TruthRig(cfg, *args, **kwargs)  # type: ignore[arg-type]
         return super().__new__(cls)

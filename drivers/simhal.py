@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from drivers.hal import InterferometerStatus, Rig
+from gripperd.drivers.hal import InterferometerStatus, Rig
 
 if TYPE_CHECKING:
     from gripperd.config import Config

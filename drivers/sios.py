@@ -26,8 +26,8 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from drivers.hal import DriverError, InterferometerStatus
-from drivers.hwconfig import InterferometerHwParams
+from gripperd.drivers.hal import DriverError, InterferometerStatus
+from gripperd.drivers.hwconfig import InterferometerHwParams
 
 # siosifmdef.h
 IFM_MEAS_CH1 = 0x0100

@@ -53,7 +53,8 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 
-from drivers.simhal import (
+from gripperd.config import ActuatorParams, Config
+from gripperd.drivers.simhal import (
     FREE_TABLE_SEGMENTS,
     MAX_OMEGA_DT,
     MIN_SUBSTEPS,
@@ -69,7 +70,6 @@ from drivers.simhal import (
     SimulatedBench,
     _slope_table,
 )
-from gripperd.config import ActuatorParams, Config
 from gripperd.physics import (
     Actuator,
     contact_static_curve,
@@ -224,8 +224,8 @@ class FlickerNoise:
 
 
 class TruthRig(SimulatedBench):
-    """The simulated bench with the truth plant (``drivers.sim.SimRig(cfg)`` returns one when
-    ``cfg.sim.plant == "truth"``): the same HAL objects, another plant."""
+    """The simulated bench with the truth plant (``gripperd.drivers.sim.SimRig(cfg)`` returns one
+    when ``cfg.sim.plant == "truth"``): the same HAL objects, another plant."""
 
     def __init__(self, cfg: Config, *, seed: int | None = None,
                  noise_profile: str | None = None, ball_present: bool = True,

@@ -18,8 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from drivers.sim import SimRig
-from drivers.sios import AbsentInterferometer
 from gripperd.calibration import (
     Calibration,
     CalibrationError,
@@ -29,6 +27,8 @@ from gripperd.calibration import (
     run_calibration,
 )
 from gripperd.config import Config, merge_tables
+from gripperd.drivers.sim import SimRig
+from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.engine import LoopEngine, Recorder
 from gripperd.harness import LockstepHarness, ScenarioResult
 from gripperd.identification_run import ExperimentError

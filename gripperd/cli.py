@@ -61,8 +61,8 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config)
     if args.measure_delay:  # the bench DAQ's transport delay, HV disarmed, into the design
-        from drivers.bench import measure_transport_delay
-        from drivers.hal import DriverError
+        from gripperd.drivers.bench import measure_transport_delay
+        from gripperd.drivers.hal import DriverError
 
         try:
             delay, _ = measure_transport_delay(cfg)
@@ -134,8 +134,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.clock is not None:
         cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"clock": args.clock})})
-    from drivers.bench import build_rig
-    from drivers.hal import DriverError
+    from gripperd.drivers.bench import build_rig
+    from gripperd.drivers.hal import DriverError
 
     try:
         built = build_rig(cfg)
@@ -314,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["emulate"]:  # everything after it belongs to the emulator's own parser
-        from drivers.emulator import main as emulator_main
+        from gripperd.drivers.emulator import main as emulator_main
 
         return emulator_main(argv[1:])
     try:

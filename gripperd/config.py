@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from drivers.hwconfig import HardwareParams
+from gripperd.drivers.hwconfig import HardwareParams
 
 ENV_CONFIG = "GRIPPERD_CONFIG"
 """Environment variable naming the configuration file used when no ``--config`` is given."""

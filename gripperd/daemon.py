@@ -40,12 +40,12 @@ import numpy as np
 import zmq
 from zmq.utils.monitor import recv_monitor_message
 
-from drivers.bench import build_rig
-from drivers.hal import Rig
 from gripperd import __version__, log
 from gripperd.clocks import Histogram, HostClock
 from gripperd.commands import BY_NAME
 from gripperd.config import Config, ConfigError, sensor_warnings
+from gripperd.drivers.bench import build_rig
+from gripperd.drivers.hal import Rig
 from gripperd.endpoints import (
     UnsafePath,
     check_private_dir,

@@ -16,11 +16,11 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.hal import DriverError, Rig
 from gripperd.clocks import Histogram
 from gripperd.compensator import LqgCompensator
 from gripperd.config import Config
 from gripperd.design import Design, design
+from gripperd.drivers.hal import DriverError, Rig
 from gripperd.safety import Fault
 from gripperd.supervisor import Supervisor
 from gripperd.telemetry import TelemetryBuffer

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from drivers.sim import SimRig
 from gripperd.config import Config
+from gripperd.drivers.sim import SimRig
 from gripperd.engine import LoopEngine, Recorder
 from gripperd.supervisor import State
 

@@ -98,7 +98,7 @@ def design_configs(cfg: Config) -> dict[str, Config]:
 def run_grip(cfg: Config, d: Design, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
     """The ``step`` experiment's procedure on ``cfg``'s rig with a precomputed design:
     (recording, safety record)."""
-    from drivers.sim import SimRig
+    from gripperd.drivers.sim import SimRig
     from gripperd.engine import LoopEngine, Recorder
     from gripperd.harness import LockstepHarness
     from gripperd.safety import Fault

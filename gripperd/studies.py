@@ -159,7 +159,7 @@ def scheduled(cfg: Config) -> Config:
 
 def study_sweep(cfg: Config, seed: int | None, plot: Path | None) -> ScenarioResult:
     """Balls of 60 to 95 um, so contact at different voltages, each gripped at 10 uN."""
-    from drivers.sim import SimRig
+    from gripperd.drivers.sim import SimRig
 
     rows = []
     t0 = time.monotonic()

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import serial
 
-from drivers import daq_protocol as dp
-from drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode, Result
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import FrameType as T
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode, Result
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import FrameType as T
 
 
 class FakeClock:

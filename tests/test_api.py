@@ -99,7 +99,10 @@ def test_the_documented_notebook_example_runs(daemon: RunningDaemon, g: Gripper,
     assert out.splitlines()[0].startswith("GRIP ")
     assert isinstance(samples, Samples) and samples.size + samples.lost == 20000
     assert samples.lost == 0
-    assert np.all(np.diff(samples["seq"]) == 1) and np.all(samples["state"] == 3)
+    assert np.all(np.diff(samples["seq"]) == 1)
+    # "from now" has the granularity of a telemetry block: the first block may have begun up to
+    # one block (200 rows) before the call, i.e. just before GRIP was entered
+    assert np.all(samples["state"][200:] == 3) and samples["state"][-1] == 3
     # the xarray view: units on every physical variable, time in seconds
     assert ds["force_est_N"].attrs["units"] == "N" and ds["voltage_cmd_V"].attrs["units"] == "V"
     assert ds["t_s"].attrs["units"] == "s" and ds.sizes["time"] == samples.size

@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 import serial
 
-from drivers import daq_protocol as dp
-from drivers import hal
-from drivers.bench import open_bench_rig
-from drivers.daq import DaqReadout, DeviceClock, SerialDaq
-from drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import FrameType as T
-from drivers.hal import DriverError
-from drivers.hvamp import AnalogHVAmp
-from drivers.hwconfig import DaqParams, HardwareParams, check_against
-from drivers.ms3110 import CapReadout, Ms3110Calibration, MS3110Config
 from gripperd.config import ConfigError, load_config
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers import hal
+from gripperd.drivers.bench import open_bench_rig
+from gripperd.drivers.daq import DaqReadout, DeviceClock, SerialDaq
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.hal import DriverError
+from gripperd.drivers.hvamp import AnalogHVAmp
+from gripperd.drivers.hwconfig import DaqParams, HardwareParams, check_against
+from gripperd.drivers.ms3110 import CapReadout, Ms3110Calibration, MS3110Config
 from tests.conftest import ROOT
 from tests.serial_fakes import FakeClock, FakeFirmware, ScriptedSerial, frame
 
@@ -518,7 +518,7 @@ def test_cap_readout_calibration():
 
 
 def test_measure_transport_delay_for_the_design(rig_cfg):
-    from drivers.bench import measure_transport_delay
+    from gripperd.drivers.bench import measure_transport_delay
 
     fw = FakeFirmware(delay=6, block=4)
     d, stats = measure_transport_delay(rig_cfg, serial_factory=fw)

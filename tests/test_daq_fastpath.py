@@ -12,10 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import cobs
-from drivers import daq_protocol as dp
-from drivers.daq import MAX_OUTPUTS_PER_FRAME
-from drivers.daq_protocol import FrameType as T
+from gripperd.drivers import cobs
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq import MAX_OUTPUTS_PER_FRAME
+from gripperd.drivers.daq_protocol import FrameType as T
 from tests.serial_fakes import FakeClock, FakeFirmware
 from tests.test_daq import make
 

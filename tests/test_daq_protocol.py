@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers import daq_protocol as dp
-from drivers.cobs import (
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.cobs import (
     CobsError,
     cobs_decode,
     cobs_encode,
@@ -18,7 +18,7 @@ from drivers.cobs import (
     crc16_mcrf4xx_reference,
     max_encoded_size,
 )
-from drivers.daq_protocol import FrameType as T
+from gripperd.drivers.daq_protocol import FrameType as T
 
 
 # ------------------------------------------------------------------ CRC and COBS

@@ -13,17 +13,17 @@ import time
 import numpy as np
 import pytest
 
-from drivers import daq_protocol as dp
-from drivers import hal
-from drivers.daq import DaqReadout, DeviceClock, SerialDaq
-from drivers.daq_protocol import CODE_MAX, Opcode
-from drivers.emulator import DaqEmulator
-from drivers.hal import DriverError
-from drivers.hvamp import AnalogHVAmp
-from drivers.hwconfig import DaqParams
-from drivers.sim import SimRig
-from drivers.sios import AbsentInterferometer
 from gripperd.config import load_config
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers import hal
+from gripperd.drivers.daq import DaqReadout, DeviceClock, SerialDaq
+from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
+from gripperd.drivers.emulator import DaqEmulator
+from gripperd.drivers.hal import DriverError
+from gripperd.drivers.hvamp import AnalogHVAmp
+from gripperd.drivers.hwconfig import DaqParams
+from gripperd.drivers.sim import SimRig
+from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.engine import LoopEngine
 from gripperd.supervisor import State
 from tests.conftest import ROOT
@@ -323,7 +323,7 @@ def test_limits_frame_clamps_in_the_firmware(cfg):
 def test_main_prints_the_port_and_serves_it(tmp_path):
     link = tmp_path / "gripperd-daq"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "drivers.emulator", "--config", str(RIG), "--lockstep",
+        [sys.executable, "-m", "gripperd.drivers.emulator", "--config", str(RIG), "--lockstep",
          "--link", str(link), "--noise", "none"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONPATH": str(ROOT)})

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from drivers.hal import DriverError, Rig
-from drivers.sim import SimRig
+from gripperd.drivers.hal import DriverError, Rig
+from gripperd.drivers.sim import SimRig
 from gripperd.engine import LoopEngine, Recorder
 from gripperd.safety import Fault
 from gripperd.supervisor import State

@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from drivers import daq_protocol as dp
-from drivers.daq_protocol import FrameType as T
-from drivers.daq_protocol import Opcode
-from drivers.emulator import DaqEmulator, DecoderStats, firmware_library
-from drivers.hal import DriverError
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.daq_protocol import Opcode
+from gripperd.drivers.emulator import DaqEmulator, DecoderStats, firmware_library
+from gripperd.drivers.hal import DriverError
 from tests.conftest import ROOT
 from tests.test_emulator import daq_for, rig_for, run_loop
 

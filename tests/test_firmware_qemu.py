@@ -14,11 +14,11 @@ import time
 
 import pytest
 
-from drivers import daq_protocol as dp
-from drivers.daq import SerialDaq
-from drivers.daq_protocol import DeviceFlag as Flag
-from drivers.daq_protocol import Opcode
-from drivers.hwconfig import DaqParams
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq import SerialDaq
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.daq_protocol import Opcode
+from gripperd.drivers.hwconfig import DaqParams
 from tests.conftest import ROOT
 
 FIRMWARE = ROOT / "firmware"

@@ -208,8 +208,8 @@ def test_status_and_stats_never_scan_a_histogram(monkeypatch: pytest.MonkeyPatch
     """Row 2: status grew from 38 to 719 us and stats to 2 ms with a lateness tail: the reply
     scanned 4001 bins in Python.  Now the replies read quantiles refreshed a few bins per chunk
     boundary (``Histogram.refresh``), whatever the history."""
-    from drivers.bench import build_rig
     from gripperd.daemon import REFRESH_BINS, Daemon
+    from gripperd.drivers.bench import build_rig
 
     cfg = load_config(_config(tmp_path, "allow_stats_reset = true\n"))
     cfg = cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"clock": "host"})})

@@ -1,9 +1,10 @@
 """The daemon on the bench path under abuse: SIGKILL and restart, a stalled DAQ.
 
-The DAQ is ``drivers.emulator.DaqEmulator`` in lockstep (run in this test process, used only
-through its public API); the daemon is a real ``gripperd run`` process on the device clock
-(config/rig.toml with the emulator's link as its port, as in tests/test_bench_rig.py).  Wall-clock
-figures are printed, never asserted (bench/soak.py measures them); the time-outs are generous.
+The DAQ is ``gripperd.drivers.emulator.DaqEmulator`` in lockstep (run in this test process, used
+only through its public API); the daemon is a real ``gripperd run`` process on the device clock
+(config/rig.toml with the emulator's link as its port, as in tests/test_bench_rig.py).
+Wall-clock figures are printed, never asserted (bench/soak.py measures them); the time-outs are
+generous.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from drivers.emulator import DaqEmulator
 from gripperd.client import Client, DaemonTimeout
 from gripperd.config import load_config
+from gripperd.drivers.emulator import DaqEmulator
 from tests.conftest import ROOT
 from tests.test_daemon import _wait_state
 

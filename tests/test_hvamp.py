@@ -8,14 +8,14 @@ import math
 import pytest
 import serial
 
-from drivers import daq_protocol as dp
-from drivers import hal
-from drivers.daq import SerialDaq
-from drivers.daq_protocol import CODE_MIN, Opcode
-from drivers.daq_protocol import FrameType as T
-from drivers.hal import DriverError
-from drivers.hvamp import AnalogHVAmp, MDT69xSerial
-from drivers.hwconfig import DaqParams
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers import hal
+from gripperd.drivers.daq import SerialDaq
+from gripperd.drivers.daq_protocol import CODE_MIN, Opcode
+from gripperd.drivers.daq_protocol import FrameType as T
+from gripperd.drivers.hal import DriverError
+from gripperd.drivers.hvamp import AnalogHVAmp, MDT69xSerial
+from gripperd.drivers.hwconfig import DaqParams
 from tests.serial_fakes import FakeFirmware, ScriptedSerial
 
 
@@ -231,8 +231,8 @@ def test_mdt_close_returns_to_zero_and_port_errors_are_driver_errors():
 
 
 def test_bench_rig_with_an_mdt69x_sets_its_limit_first():
-    from drivers.bench import open_bench_rig
     from gripperd.config import load_config
+    from gripperd.drivers.bench import open_bench_rig
     from tests.conftest import ROOT
 
     cfg = load_config(ROOT / "config" / "rig.toml")

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from drivers.sim import SimRig
 from gripperd import ctl
 from gripperd.config import Config, load_config
+from gripperd.drivers.sim import SimRig
 from gripperd.engine import LoopEngine
 from gripperd.identification_run import (
     ExperimentError,

@@ -3,7 +3,7 @@ the nonlinear model's input map for it (simulate sweep)."""
 
 import pytest
 
-from drivers.sim import SimRig
+from gripperd.drivers.sim import SimRig
 from gripperd.engine import LoopEngine
 from gripperd.safety import Fault
 from gripperd.scenarios import run_scenario

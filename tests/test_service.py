@@ -11,11 +11,11 @@ import time
 
 import pytest
 
-from drivers.hal import Rig
-from drivers.sim import SimRig
 from gripperd.client import Client, DaemonTimeout
 from gripperd.config import load_config
 from gripperd.daemon import Daemon
+from gripperd.drivers.hal import Rig
+from gripperd.drivers.sim import SimRig
 from gripperd.sdnotify import Notifier
 from gripperd.security import keygen
 from tests.conftest import SIM

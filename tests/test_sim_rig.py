@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers import hal
-from drivers.sim import SimRig
 from gripperd.config import Config, load_config
+from gripperd.drivers import hal
+from gripperd.drivers.sim import SimRig
 from gripperd.physics import Actuator, published_model
 
 ROOT = Path(__file__).parents[1]

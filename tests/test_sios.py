@@ -7,10 +7,10 @@ import math
 
 import pytest
 
-from drivers import hal
-from drivers.hal import InterferometerStatus as S
-from drivers.hwconfig import InterferometerHwParams
-from drivers.sios import (
+from gripperd.drivers import hal
+from gripperd.drivers.hal import InterferometerStatus as S
+from gripperd.drivers.hwconfig import InterferometerHwParams
+from gripperd.drivers.sios import (
     IFM_MEAS_CH1,
     IFM_MEAS_LENGTH,
     IFM_TRIGGER_START,

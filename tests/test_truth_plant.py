@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from drivers.sim import SimRig
-from drivers.truth import FlickerNoise, TruthRig
+from gripperd.drivers.sim import SimRig
+from gripperd.drivers.truth import FlickerNoise, TruthRig
 from gripperd.physics import published_model
 from gripperd.safety import Fault
 from gripperd.supervisor import State
