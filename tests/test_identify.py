@@ -374,7 +374,8 @@ def test_gripperctl_identify_against_the_daemon(tmp_path, capsys):
         pm = tomllib.loads(out.read_text())["published_model"]
         m = StateSpace(np.array(pm["A"]), np.array(pm["B"]).reshape(-1, 1),
                        np.array(pm["C"]).reshape(1, -1), 1.0 / pm["sample_rate_Hz"])
-        assert m.dc_gain() == pytest.approx(fit["dc_gain_N_per_V"], rel=1e-9)
+        # the proposal is referred to the configured input map: adoptable as the design model
+        assert m.dc_gain() == pytest.approx(s["gain_referred_to_input_map_N_per_V"], rel=1e-9)
         assert ctl.main(["--endpoint", f"ipc://{cmd_sock}", "status", "--json"]) == 0
         assert json.loads(capsys.readouterr().out)["state"] == "IDLE"  # released
         # usage errors exit 2 without touching the daemon

@@ -57,10 +57,10 @@ def test_gripperctl_json_is_strict(daemon: RunningDaemon, tmp_path: Path,
     matplotlib.use("Agg")
     ep = ["--endpoint", daemon.command, "--telemetry", daemon.telemetry]
 
-    def run(*argv: str) -> Any:
+    def run(*argv: str, codes: tuple[int, ...] = (0,)) -> Any:
         code = ctl.main([*ep, *argv, "--json"])
         out, err = capsys.readouterr()
-        assert code == 0, (argv, err)
+        assert code in codes, (argv, err)
         lines = out.splitlines()
         assert lines, argv
         objs = [strict(line) for line in lines]
@@ -94,7 +94,9 @@ def test_gripperctl_json_is_strict(daemon: RunningDaemon, tmp_path: Path,
     run("setpoint", "8uN")
     run("record", "--seconds", "0.05", "--out", str(tmp_path / "hold.h5"))
     run("scope", "--seconds", "0.2", "--save", str(tmp_path / "s.png"))
-    run("identify", "--repeats", "2")  # releases at the end
+    # releases at the end; on the truth plant the fit fails its checks: refused (1), the
+    # figures still one strict JSON object
+    run("identify", "--repeats", "2", codes=(0, 1))
     run("wait", "IDLE")
     for argv in (("tare",), ("wait", "IDLE"), ("move", "1V"), ("estop",), ("reset",),
                  ("release",)):
