@@ -56,7 +56,8 @@ def _wait_state(client, state, limit_s=20.0):
         if s["state"] == state:
             return s
         time.sleep(0.02)
-    raise AssertionError(f"state {state} not reached: {s['state']}")
+    raise AssertionError(f"state {state} not reached: {s['state']} (fault {s.get('fault')}, "
+                         f"alarms {s.get('alarms')})")
 
 
 def test_grip_through_the_socket(daemon):

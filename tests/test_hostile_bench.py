@@ -38,9 +38,9 @@ def emulator(tmp_path: Path) -> Iterator[DaqEmulator]:
     emu.stop()
 
 
-def bench_config(tmp: Path, emu: DaqEmulator) -> Path:
+def bench_config(tmp: Path, emu: DaqEmulator, daq_extra: str = "") -> Path:
     cfg = tmp / "bench.toml"
-    cfg.write_text(f'extends = "{RIG}"\n[hardware.daq]\nport = "{emu.port}"\n[rt]\n'
+    cfg.write_text(f'extends = "{RIG}"\n[hardware.daq]\nport = "{emu.port}"\n{daq_extra}[rt]\n'
                    f'enabled = false\n[api]\ncommand_endpoint = "ipc://{tmp}/cmd.sock"\n'
                    f'telemetry_endpoint = "ipc://{tmp}/tlm.sock"\n')
     return cfg
@@ -73,8 +73,10 @@ def test_sigkill_while_gripping_then_restart_five_times(tmp_path: Path,
                                                         emulator: DaqEmulator) -> None:
     """Row 3: after a SIGKILL the DAQ is left streaming (maybe armed); the next start sent
     CONFIGURE without STOP first and died 'DAQ refused CONFIGURE: BAD_STATE' (rc 2), so
-    Restart=on-failure became a restart loop.  Now connect() stops and disarms first."""
-    cfg = bench_config(tmp_path, emulator)
+    Restart=on-failure became a restart loop.  Now connect() stops and disarms first.  (The
+    emulator runs in this process: a generous stall time-out, so that a busy test process
+    cannot pass for a stalled DAQ; stalls have their own test.)"""
+    cfg = bench_config(tmp_path, emulator, daq_extra="stall_timeout_s = 1.0\n")
     times = []
     for i in range(5):
         proc, took = start_daemon(cfg)
