@@ -90,7 +90,7 @@ def test_sigkill_while_gripping_then_restart_five_times(tmp_path: Path,
             assert s["voltage_V"] > 10.0 and emulator.streaming and emulator.armed
         finally:
             client.close()
-        proc.send_signal(signal.SIGKILL)  # no ramp, no cleanup, the port just closes
+            proc.send_signal(signal.SIGKILL)  # no ramp, no cleanup, the port just closes
         proc.wait(timeout=10)
         assert emulator.streaming  # the state the next start has to cope with
     proc, took = start_daemon(cfg)
