@@ -37,7 +37,7 @@ from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
-from gripperd.drivers.hal import Rig
+from gripperd.drivers.hal import InterferometerStatus, Rig
 from gripperd.drivers.hvamp import AnalogHVAmp
 from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.harness import LockstepHarness
@@ -201,6 +201,9 @@ class _NullClock:
 
 
 class _Const:
+    """A readout, amplifier and interferometer that cost nothing: a constant Vout, writes
+    dropped, the displacement 0 (the null rig: the tick's own cost, no plant, no driver)."""
+
     adc_min_V, adc_max_V = 0.0, 5.0
     max_voltage_V = 200.0
     enabled = True
@@ -214,13 +217,27 @@ class _Const:
     def write_voltage(self, v: float) -> None:
         pass
 
+    def enable(self) -> None:
+        pass
+
+    def disable(self) -> None:
+        pass
+
+    def read_monitor(self) -> float:
+        return math.nan
+
     def read_displacement(self) -> float:
         return 0.0
 
+    def status(self) -> InterferometerStatus:
+        return InterferometerStatus.OK
+
 
 def null_rig(vout: float) -> Rig:
+    """The null rig used by every 'no plant' figure of make bench."""
     c = _Const(vout)
     return Rig(_NullClock(), c, c, c, name="null")  # type: ignore[arg-type]
+
 
 
 # ----------------------------------------------------------------------------- measuring

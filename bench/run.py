@@ -49,7 +49,6 @@ from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa
 from gripperd.clocks import Histogram  # noqa: E402
 from gripperd.compensator import MatrixCompensator  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
-from gripperd.drivers.hal import InterferometerStatus, Rig  # noqa: E402
 from gripperd.harness import LockstepHarness  # noqa: E402
 from gripperd.safety import SafetyChain  # noqa: E402
 from gripperd.supervisor import State  # noqa: E402
@@ -75,56 +74,6 @@ def log(msg: str) -> None:
 
 
 # ----------------------------------------------------------------------------- helpers
-class NullClock:
-    lockstep = True
-    period_s = 5e-5
-
-    def __init__(self) -> None:
-        self.k = -1
-
-    def wait(self) -> int:
-        self.k += 1
-        return self.k
-
-    def lateness_s(self) -> float:
-        return 0.0
-
-
-class ConstReadout:
-    adc_min_V, adc_max_V = 0.0, 5.0
-
-    def __init__(self, v: float) -> None:
-        self.v = v
-
-    def read_vout(self) -> float:
-        return self.v
-
-
-class NullAmp:
-    max_voltage_V = 200.0
-    enabled = True
-
-    def write_voltage(self, v: float) -> None:
-        pass
-
-    def enable(self) -> None:
-        pass
-
-    def disable(self) -> None:
-        pass
-
-    def read_monitor(self) -> float:
-        return float("nan")
-
-
-class NullIfm:
-    def read_displacement(self) -> float:
-        return 0.0
-
-    def status(self) -> InterferometerStatus:
-        return InterferometerStatus.OK
-
-
 def gripping_bench(seed: int = 0, offset_free: bool = False) -> LockstepHarness:
     cfg = load_config(SIM)
     if offset_free:
@@ -150,7 +99,7 @@ def bench_tick(n: int, offset_free: bool = False) -> dict:
     b = gripping_bench(offset_free=offset_free)
     vout = b.rig.readout.read_vout()
     eng = b.engine
-    eng.rig = Rig(NullClock(), ConstReadout(vout), NullAmp(), NullIfm(), name="null")
+    eng.rig = devclock.null_rig(vout)
     h = Histogram(bin_ns=50, bins=20000)
     eng.run(n // 10, compute=h)  # warm
     h.reset()
@@ -205,7 +154,7 @@ def bench_numpy_tick(n: int, tick: dict) -> dict:
 
     sup._grip_step = numpy_step
     vout = b.rig.readout.read_vout()
-    b.engine.rig = Rig(NullClock(), ConstReadout(vout), NullAmp(), NullIfm(), name="null")
+    b.engine.rig = devclock.null_rig(vout)
     h = Histogram(bin_ns=50, bins=20000)
     b.engine.run(n // 10, compute=h)
     h.reset()
