@@ -909,10 +909,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
                             + (f" (and {len(failed) - 1} more failed checks)"
                                if len(failed) > 1 else ""))
     if out is not None:
-        try:
-            out.write_text(run.proposal())
-        except OSError as exc:
-            raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+        _write_text(out, run.proposal())
     if args.json:
         _print_json({**run.summary(), "proposal": None if out is None else str(out)})
     else:
@@ -920,6 +917,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
         if out is not None:
             print(f"proposal ([published_model]) written to {out}")
     return EXIT_OK
+
+
+def _write_text(out: Path, text: str) -> None:
+    """A proposal file, or one line naming the file and why it cannot be written."""
+    try:
+        out.write_text(text)
+    except OSError as exc:
+        raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
 
 
 # ----------------------------------------------------------------------------- calibrate
@@ -956,10 +961,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     proposal = None
     if out is not None:
-        try:
-            out.write_text(proposal_toml(cal, cal.cfg, args.extends))
-        except OSError as exc:
-            raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
+        _write_text(out, proposal_toml(cal, cal.cfg, args.extends))
         proposal = str(out)
     if args.json:
         _print_json({**cal.summary(), "proposal": proposal})
