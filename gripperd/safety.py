@@ -25,7 +25,7 @@ class Fault(enum.IntEnum):
     LATE_TICKS = 5
     WATCHDOG = 6
     COMMAND_ABUSE = 7
-    NO_CONTACT = 8  # scheduled approach reached the top of its range without feeling the ball
+    NO_CONTACT = 8  # no ball felt by the top of a scheduled approach, or a held ball lost in GRIP
 
 
 @dataclass
