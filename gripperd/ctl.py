@@ -241,6 +241,15 @@ def _client(args: argparse.Namespace) -> Client:
         raise UsageError(f"cannot use command endpoint {args.endpoint!r}: {exc}") from None
 
 
+def _subscriber(args: argparse.Namespace, **kw: Any) -> TelemetrySubscriber:
+    """The telemetry subscriber for ``--telemetry`` (``kw``: e.g. ``topics``); one line on a bad
+    endpoint, like ``_client``."""
+    try:
+        return TelemetrySubscriber(args.telemetry, **kw, **_curve_kw(args))
+    except zmq.ZMQError as exc:
+        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+
+
 def _request(args: argparse.Namespace, cmd: str, **fields: Any) -> dict[str, Any]:
     with _client(args) as client:
         return client.request(cmd, **fields)
@@ -438,10 +447,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     refreshes = 0
     received = False
     try:
-        try:
-            sub = TelemetrySubscriber(args.telemetry, **_curve_kw(args))
-        except zmq.ZMQError as exc:
-            raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+        sub = _subscriber(args)
         with sub:
             start = last_rx = last_draw = time.monotonic()
             last_status: float | None = None
@@ -693,10 +699,7 @@ def cmd_record(args: argparse.Namespace) -> int:
               "; the recording will not carry them", file=sys.stderr)
     rate = header.rate_Hz
     wait_s = args.telemetry_timeout or max(TELEMETRY_WAIT_S, args.timeout)
-    try:
-        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
-    except zmq.ZMQError as exc:
-        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    sub = _subscriber(args, topics=(TOPIC_TELEMETRY,))
     info = sys.stderr if args.json else sys.stdout  # --json: stdout holds the one object
     progress = RecordProgress(info, info.isatty(), args.seconds, rate)
     with sub:
@@ -889,10 +892,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
     if not (math.isfinite(step) and step > 0):
         raise UsageError(f"--step must be a positive voltage, not {args.step!r}")
     out = _writable(Path(args.out)) if args.out is not None else None
-    try:
-        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
-    except zmq.ZMQError as exc:
-        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    sub = _subscriber(args, topics=(TOPIC_TELEMETRY,))
     with sub, _client(args) as client:
         try:
             run = identify_on_daemon(client, sub, step_V=step, repeats=args.repeats,
@@ -946,10 +946,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     out = _writable(Path(args.out)) if args.out is not None else None
-    try:
-        sub = TelemetrySubscriber(args.telemetry, topics=(TOPIC_TELEMETRY,), **_curve_kw(args))
-    except zmq.ZMQError as exc:
-        raise UsageError(f"cannot use telemetry endpoint {args.telemetry!r}: {exc}") from None
+    sub = _subscriber(args, topics=(TOPIC_TELEMETRY,))
     with sub, _client(args) as client:
         try:
             cal = calibrate_on_daemon(client, sub, plan,
