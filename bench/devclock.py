@@ -369,6 +369,15 @@ def baseline_daq(rev: str = BASELINE_REV) -> Any | None:
         sys.path.remove(str(tmp))
 
 
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
+    """SIGTERM (the daemon ramps down and exits), SIGKILL if it has not within ``timeout_s``."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
 # ----------------------------------------------------------------------------- the emulator
 @contextlib.contextmanager
 def emulator(block: int):
@@ -388,11 +397,7 @@ def emulator(block: int):
             raise RuntimeError(f"the emulator did not start: {err}")
         yield rig_config(block, str(link)), proc
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
 
 
 def bench_emulator(n: int, block: int) -> dict[str, Any]:

@@ -239,11 +239,7 @@ def realtime_emulator(tmp: Path):
                 os.setpriority(os.PRIO_PROCESS, int(tid), -5)
         yield link
     finally:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        devclock.stop_process(proc)
 
 
 def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str = "host",
@@ -336,11 +332,7 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
                 stack.close()  # the load ends here: its report is read
                 out["load_clients"] = load.client_report
         finally:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            devclock.stop_process(proc, timeout_s=20.0)
         out["daemon_exit"] = proc.returncode
     return out
 
