@@ -35,9 +35,9 @@ from gripperd.client import Client, DaemonTimeout  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
 
 
-def start_daemon(tmp: Path, config: Path) -> tuple[subprocess.Popen, str]:
+def start_daemon(tmp: Path, config: Path, rt: bool) -> tuple[subprocess.Popen, str]:
     cfg = tmp / "flood.toml"
-    cfg.write_text(f'extends = "{config}"\n[rt]\nenabled = false\n[api]\n'
+    cfg.write_text(f'extends = "{config}"\n[rt]\nenabled = {str(rt).lower()}\n[api]\n'
                    f'command_endpoint = "ipc://{tmp}/cmd.sock"\n'
                    f'telemetry_endpoint = "ipc://{tmp}/tlm.sock"\n')
     proc = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "run", "--config", str(cfg),
@@ -142,10 +142,13 @@ def main() -> int:
     ap.add_argument("--factor", type=float, default=10.0)
     # the design-model plant: the truth plant of sim.toml is slower than real time
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "paper.toml")
+    ap.add_argument("--rt", action=argparse.BooleanOptionalAction, default=False,
+                    help="the daemon's real-time hardening (FIFO priority, mlockall); off: "
+                         "the loop shares the CPU with the clients as any process would")
     args = ap.parse_args()
     limit = load_config(args.config).api.client_rate_Hz
     with tempfile.TemporaryDirectory(prefix="gflood", dir="/tmp") as d:
-        proc, endpoint = start_daemon(Path(d), args.config.resolve())
+        proc, endpoint = start_daemon(Path(d), args.config.resolve(), args.rt)
         try:
             time.sleep(3.0)  # start-up transients out of the way
             rows = []

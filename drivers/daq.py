@@ -56,6 +56,7 @@ holds)."""
 """Longest single blocking read; the stall deadline and heartbeats are checked between reads."""
 WRITE_TIMEOUT_S = 0.2
 RECONNECT_POLL_S = 0.01
+CATCH_UP_MAX_S = 0.5  # the longest the first refill drains a backlog (``_catch_up``)
 DRIFT_ALLOWANCE = 1e-3
 """How fast (s/s) the arrival reference may rise: device and host clocks drift apart."""
 """While disconnected, ``wait`` sleeps at most this long before raising again."""
@@ -553,9 +554,19 @@ class SerialDaq:
             raise DriverError(f"the DAQ echoed no applied output in {n} samples: its firmware "
                               "does not report applied outputs, or outputs do not reach it")
         steady = ds[len(ds) // 2:]
-        d = max(steady)
+        # the firmware applies an output on time exactly d samples after its tag; one that
+        # arrived after its slot was applied later (a host or link that stalled for a moment):
+        # the delay is what most outputs saw, and most must have seen it
+        d = max(set(steady), key=lambda v: (steady.count(v), -v))
         st = self.stats
-        st.delay_samples, st.delay_min_samples, st.delay_max_samples = d, min(steady), d
+        st.delay_min_samples, st.delay_max_samples = min(steady), max(steady)
+        if 2 * steady.count(d) <= len(steady):
+            raise DriverError(f"most outputs reached the DAQ late while the transport delay was "
+                              f"measured (applied {min(steady)}-{max(steady)} samples after "
+                              f"their tags, {steady.count(d)} of {len(steady)} at {d}): the "
+                              "host did not keep up with the stream (load, or no real-time "
+                              "hardening)")
+        st.delay_samples = d
         self.delay_samples = d
         self._discard_buffer()
         self._k_off = None
@@ -803,6 +814,8 @@ class SerialDaq:
         self._in_frames = []
         if self._skip_backlog:
             self._skip_backlog = False
+            if not self._host_paced:
+                frames = self._catch_up(frames)
             if len(frames) > 1:  # keep the newest frame only
                 self.stats.skipped_samples += sum(b[1] for b in frames[:-1])
                 self.cur_id = frames[-2][0] + frames[-2][1] - 1
@@ -820,6 +833,45 @@ class SerialDaq:
             self._k_off = self._next_k - frames[0][0]
         if self._progress_pending:
             self.flush()
+
+    def _catch_up(self, frames: list[_Block]) -> list[_Block]:
+        """The first refill after a (re)start or a discard: read what the link still holds
+        until it delivers at the device's own pace, so the loop starts on the newest sample.
+
+        Between the stream's start and the loop's first tick (the delay measurement, the
+        daemon's hardening, a command handshake) the device keeps sampling and its frames
+        queue in the link; the tty layer hands them over a few kB per read, so one read does
+        not show how deep the queue is.  The queue is drained when, the link read empty, two
+        frames in a row come at least half a block period apart (a queue delivers them back
+        to back).  At most ``CATCH_UP_MAX_S``; the loop then starts on what it has (its late
+        ticks say so)."""
+        block = frames[-1][1] if frames else 1
+        pace_s = 0.5 * block * self.period_s
+        t_end = self._now() + CATCH_UP_MAX_S
+        t_last: float | None = None  # arrival of the last frame that came to an empty link
+        while self._now() < t_end:
+            self._pump(block=False)
+            if self._in_frames:  # more was queued: take it all, start over
+                frames += self._in_frames
+                self._in_frames = []
+                t_last = None
+                continue
+            self.flush()  # progress to the device (its watchdog) while it drains
+            self._pump(block=True)  # the next bytes, when they come
+            t = self._t_read
+            self._pump(block=False)  # and the rest of what came with them
+            got = self._in_frames
+            self._in_frames = []
+            if not got:
+                continue
+            frames += got
+            if len(got) > 1:  # back to back: still a queue
+                t_last = None
+            elif t_last is not None and t - t_last >= pace_s:
+                break
+            else:
+                t_last = t
+        return frames
 
     def _reconnect_step(self) -> None:
         remaining = self._next_attempt - self._now()

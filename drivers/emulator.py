@@ -41,6 +41,7 @@ import argparse
 import contextlib
 import ctypes
 import errno
+import gc
 import os
 import select
 import signal
@@ -68,6 +69,7 @@ WIRE_CHUNK = 16 * 1024
 """Bytes taken from the board's TX FIFO at a time for the pty."""
 IDLE_POLL_S = 0.01
 LOCKSTEP_WAIT_S = 0.005
+SPIN_S = 60e-6  # real time: wake this much before a block is due, then spin to it
 MAX_CHANNELS = 2
 _STREAMING, _ARMED, _TRIPPED, _LIMITS = (int(Flag.STREAMING), int(Flag.ARMED),
                                          int(Flag.WATCHDOG_TRIPPED), int(Flag.LIMITS_SET))
@@ -506,6 +508,11 @@ class DaqEmulator:
         (the host then sees a stall)."""
         if not self.lockstep:
             _realtime_thread()
+            # what exists now is never garbage: a full collection then scans only what the
+            # board allocates later (a full one over the plant and the libraries takes tens of
+            # ms, during which the sample clock would stand still)
+            gc.collect()
+            gc.freeze()
         try:
             self._loop()
         except BaseException as exc:  # keep it for the test or main() to report
@@ -517,6 +524,7 @@ class DaqEmulator:
         while not self._stop:
             now = time.monotonic()
             if not self.lockstep:
+                now = self._spin_to_block(now)
                 self._run_due_ticks(now)
                 if self._master is not None and not self._stalled(now):
                     self._transmit()  # the block that just ended first: its latency is the host's
@@ -542,6 +550,21 @@ class DaqEmulator:
                 with contextlib.suppress(OSError):
                     os.read(self._wake_r, 4096)
 
+    def _block_due(self) -> float | None:
+        """Real time: when the current block's last sample is due (None: not streaming)."""
+        left = self.core.lib.host_block_remaining(self.core.h)
+        return self._t0 + (self.k + left - 1) * self.period_s if left else None
+
+    def _spin_to_block(self, now: float) -> float:
+        """Woken ``SPIN_S`` early (``_timeout``): spin to the block's time, as the board's timer
+        would fire on it (a wake-up from a sleep lands tens to hundreds of µs late)."""
+        due = self._block_due()
+        if due is None or not 0.0 < due - now <= SPIN_S:
+            return now
+        while now < due:
+            now = time.monotonic()
+        return now
+
     def _stalled(self, now: float) -> bool:
         return now < self._stall_until
 
@@ -557,9 +580,9 @@ class DaqEmulator:
             if self.core.flags() & _STREAMING:
                 t = min(t, 0.0 if self._may_tick() else LOCKSTEP_WAIT_S)
         else:
-            left = self.core.lib.host_block_remaining(self.core.h)
-            if left:  # wake when the block's last sample is due
-                t = min(t, self._t0 + (self.k + left - 1) * self.period_s - now)
+            due = self._block_due()
+            if due is not None:  # wake just before the block's last sample is due
+                t = min(t, due - SPIN_S - now)
         return max(0.0, t)
 
     def _receive(self) -> None:

@@ -97,6 +97,8 @@ class FakeFirmware:
         self.clock = clock or FakeClock()
         self.timeout = timeout
         self.k = start_idx
+        self.rate = float(sample_rate_Hz)
+        self._t_stream, self._k_stream = 0.0, start_idx  # the stream's start: time, index
         self.identity = dp.Identity(2, (1, 0), sample_rate_Hz, 100, 64, 7, dac, CODE_MAX, name,
                                     (adc0, (0.0, 10.0)))
         self.echo = echo
@@ -144,6 +146,10 @@ class FakeFirmware:
         if not self.rx and self.streaming and not self.silent:
             for _ in range(self.frames_per_read):
                 self._produce()
+            # a device makes a block in its own time: the host that waits for one waits until
+            # its last sample was taken
+            done = self._t_stream + (self.k - self._k_stream) / self.rate
+            self.clock.t = max(self.clock.t, done)
         if not self.rx:
             self.clock.t += self.timeout
             return b""
@@ -204,6 +210,7 @@ class FakeFirmware:
                 self.armed = False
             elif c.opcode == Opcode.START:
                 self.streaming = True
+                self._t_stream, self._k_stream = self.clock.t, self.k
             elif c.opcode == Opcode.STOP:
                 self.streaming = False
         self._send(T.ACK, self.k, 0, dp.ack_payload(c.req_id, c.opcode, res))

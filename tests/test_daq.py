@@ -145,6 +145,9 @@ def test_blocks_read_and_answered_in_few_syscalls():
     daq.connect()
     clock, readout, amp = rig_parts(daq)
     amp.enable()
+    clock.wait()  # the first refill drains what queued since the start (its own test)
+    while daq._i != daq._len - 1:
+        clock.wait()
     r0, w0, f0 = fw.reads, fw.writes, daq.stats.output_frames
     n = 400
     for _ in range(n):
@@ -225,6 +228,30 @@ def test_backlog_is_lateness():
     assert late == pytest.approx([P * i for i in (8, 7, 6, 5, 4, 3, 2, 1, 0, 0, 0, 0)])
     assert daq.stats.max_backlog_samples == 8
     assert not clock.lockstep
+
+
+def test_first_tick_skips_what_queued_before_the_loop_ran():
+    """Frames that queued in the link between the stream's start and the first tick (the
+    daemon's start-up) are read through until the link delivers at the device's pace: the loop
+    starts on a current sample, on time, not on a backlog it then handles late."""
+    fw = FakeFirmware(delay=3, block=4)
+    daq = make(fw)
+    daq.connect()
+    clock, _, _ = rig_parts(daq)
+    fw.frames_per_read = 40  # 160 samples queued: the tty hands them over in pieces
+    k_queue_end = fw.k + 40 * 4  # the first sample after the queue
+    fw.clock.t += 40 * 4 / 20000  # ... taken while the host was busy
+    skipped0 = daq.stats.skipped_samples
+    clock.wait()
+    fw.frames_per_read = 1
+    assert daq.cur_id >= k_queue_end  # past the whole queue
+    assert daq.stats.skipped_samples - skipped0 >= 160
+    while daq._i != daq._len - 1:
+        clock.wait()
+        assert clock.lateness_s() == 0.0
+    for _ in range(8):  # and on time from there on
+        clock.wait()
+        assert clock.lateness_s() == 0.0
 
 
 def test_stall_raises_then_recovers():

@@ -71,6 +71,7 @@ def test_driver_error_faults_and_keeps_running(sim_cfg):
     eng.run(10)
     assert eng.sup.state == State.FAULT and eng.sup.fault == Fault.DRIVER
     assert eng.driver_errors == 1
+    assert eng.last_driver_error == "DAQ went away"  # the daemon's FAULT log line says it
     assert sim.amplifier.read_monitor() == 0.0
     eng.flush()
     data = rec.samples()
