@@ -5,7 +5,8 @@ arguments (the request model is generated from them: strict types, nothing else 
 the daemon serves it, and how gripperctl takes its argument.  The daemon, the simulated driver of
 the identification procedure and gripperctl all read this table; ``messages.parse_request``
 validates against the union of its request models.  Adding a command is one entry here, the
-method that does the work (usually on the Supervisor) and its section in docs/protocol.md.
+method that does the work (usually on the Supervisor; the design model's on the daemon) and its
+section in docs/protocol.md.
 
 Argument types are strict: a force is a JSON number (``false`` or ``"1e-5"`` is refused), a flag
 is a JSON boolean (``"yes"`` is refused), and no number may be NaN or infinite.
@@ -27,6 +28,24 @@ RequestId = Annotated[int, Field(strict=True)] | Annotated[str, Field(strict=Tru
                                                                      max_length=128)] | None
 
 
+MAX_MODEL_STATES = 16
+"""The largest design model a ``load_model`` request may carry (the request is at most 4096
+bytes anyway: a 4-state model at full precision takes ~700)."""
+StrictRow = Annotated[list[StrictFinite], Field(min_length=1, max_length=MAX_MODEL_STATES)]
+
+
+class ModelArgument(BaseModel):
+    """A design model: the ``[published_model]`` table of a proposal (``gripperctl identify
+    --out``), eq 17's discrete state-space form.  Shapes, stability and the sample rate are
+    checked by the daemon (gripperd/retune.py), not here."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    sample_rate_Hz: StrictFinite
+    A: Annotated[list[StrictRow], Field(min_length=1, max_length=MAX_MODEL_STATES)]
+    B: StrictRow
+    C: StrictRow
+
+
 class RequestBase(BaseModel):
     """Fields every request carries: the protocol version and an optional id (echoed)."""
 
@@ -46,6 +65,10 @@ class Host(Protocol):
     def stats_reply(self, reset: bool) -> dict[str, Any]: ...
 
     def describe(self) -> dict[str, Any]: ...
+
+    def load_model(self, model: dict[str, Any]) -> dict[str, Any]: ...
+
+    def revert_model(self) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -111,6 +134,12 @@ TABLE: tuple[Command, ...] = (
             "(Fig 11)", lambda h, r: h.sup.cmd_hold_voltage(r.dv_V),
             fields=(("dv_V", StrictFinite, ...),),
             cli=CliArg("dv_V", "DV", "voltage", "voltage step from V_in0, e.g. 5V or -5V")),
+    Command("load_model", "in IDLE: adopt a proposal's [published_model] as the design "
+            "model and run its design (computed at once: the loop misses deadlines meanwhile)",
+            lambda h, r: h.load_model(r.model.model_dump()),
+            fields=(("model", ModelArgument, ...),)),
+    Command("revert_model", "in IDLE: back to the configured design model and design",
+            lambda h, r: h.revert_model()),
 )
 
 BY_NAME: dict[str, Command] = {c.name: c for c in TABLE}

@@ -167,6 +167,7 @@ def format_status(s: dict[str, Any], endpoint: str) -> str:
         f"reference {format_force(_get(s, 'reference_N'))}   "
         f"target {format_force(_get(s, 'target_N'))}",
         f"voltage     {format_voltage(_get(s, 'voltage_V'))}",
+        f"model       {_text(_get(s, 'model'))}",  # configured, or loaded (retune)
         f"noise       at tare {format_force(_get(s, 'tare_noise_N'))} rms   estimator for "
         f"{_number(_get(s, 'estimator_noise_factor'), '.3g')}x the configured variance",
         f"loop        {_number(_get(loop, 'rate_Hz'))} Hz, clock {_text(_get(loop, 'clock'))}, "
@@ -927,6 +928,241 @@ def _write_text(out: Path, text: str) -> None:
         raise CommandFailed(f"cannot write {str(out)!r}: {exc}") from None
 
 
+# ----------------------------------------------------------------------------- retune
+
+
+MODEL_TIMEOUT_S = 30.0
+"""load_model and revert_model: how long to wait at least for the answer (the daemon computes
+the design before it answers: ~5 ms for the paper's, ~0.1 s for the default; more on a loaded
+host)."""
+
+
+def _read_proposal(path: Path) -> dict[str, Any]:
+    """The ``[published_model]`` table of a proposal file (``gripperctl identify --out``); a
+    one-line UsageError naming the file otherwise."""
+    import tomllib
+
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UsageError(f"cannot read {str(path)!r}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise UsageError(f"{path}: not UTF-8 text") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"{path}: not TOML: {exc}") from None
+    pm = table.get("published_model")
+    if not isinstance(pm, dict):
+        raise UsageError(f"{path}: no [published_model] table (a proposal of 'gripperctl "
+                         "identify --out')")
+    return pm
+
+
+def _model_request(client: Client, cmd: str, **fields: Any) -> dict[str, Any]:
+    """load_model / revert_model, waiting for the design the daemon computes first."""
+    timeout = client.timeout_s
+    client.timeout_s = max(timeout, MODEL_TIMEOUT_S)
+    try:
+        return _payload(client.request(cmd, **fields))
+    finally:
+        client.timeout_s = timeout
+
+
+def _modes_text(modes: Any) -> str:
+    if not isinstance(modes, list) or not modes:
+        return "-"
+    return ", ".join(f"{_number(m[0], '.1f')} Hz (zeta {_number(m[1], '.4f')})"
+                     for m in modes if isinstance(m, list) and len(m) == 2)
+
+
+def _model_line(reply: dict[str, Any]) -> str:
+    """``<source> model: modes ..., DC gain ...; design computed in X`` of a model reply."""
+    m = reply.get("model") if isinstance(reply.get("model"), dict) else {}
+    gain = m.get("dc_gain_N_per_V")
+    gain_text = "-" if not isinstance(gain, (int, float)) else f"{gain * 1e6:.4f} uN/V"
+    spent = reply.get("design_s")
+    return (f"{_text(m.get('source'))} model in use: {_modes_text(m.get('modes'))}, DC gain "
+            f"{gain_text}; " + (f"design computed in {format_duration(spent)}" if spent else
+                                "nothing to compute (it was in use)"))
+
+
+def cmd_load_model(args: argparse.Namespace) -> int:
+    """``load_model`` with a proposal file's ``[published_model]`` (no comparison, no
+    confirmation: ``gripperctl retune --from`` shows both first)."""
+    pm = _read_proposal(Path(args.proposal))
+    with _client(args) as client:
+        reply = _model_request(client, "load_model", model=pm)
+    if args.json:
+        _print_json(reply)
+    else:
+        print(f"load_model: ok (state {_text(reply.get('state'))}): {_model_line(reply)}")
+    return EXIT_OK
+
+
+def _daemon_config(client: Client) -> Any:
+    """The daemon's configuration of the design in use, from ``describe``."""
+    from gripperd.config import Config
+
+    describe = _payload(client.request("describe"))
+    cfg_json = describe.get("config_json")
+    if not isinstance(cfg_json, dict):
+        raise CommandFailed("the daemon's describe reply carries no configuration")
+    try:
+        return Config.model_validate({**cfg_json, "source_text": describe.get("config_toml", "")})
+    except ValueError as exc:
+        raise CommandFailed(f"the daemon's configuration does not validate here: "
+                            f"{str(exc).splitlines()[0]}") from None
+
+
+def format_compare(figures: dict[str, Any], lost: list[str]) -> str:
+    """The running and the proposed design side by side (``retune.compare``), the noise-free
+    bounds of the design report, and the verdict of ``retune.verify``."""
+    from gripperd.bounds import NOISE_FREE_BOUNDS, SPEC_BOUNDS
+
+    old, new = figures["old"], figures["new"]
+    lines = ["  design       running                          proposed",
+             f"  DC gain      {old['dc_gain'] * 1e6:<32.4f} {new['dc_gain'] * 1e6:.4f}   uN/V"]
+    for j in range(max(len(old["modes"]), len(new["modes"]))):
+        cells = []
+        for f in (old, new):
+            m = f["modes"][j] if j < len(f["modes"]) else None
+            cells.append("-" if m is None else f"{m[0]:.1f} Hz, zeta {m[1]:.4f}")
+        lines.append(f"  mode {j + 1:<7} {cells[0]:<32} {cells[1]}")
+    for b in SPEC_BOUNDS:
+        b = NOISE_FREE_BOUNDS.get(b.figure, b)
+        if b.figure not in old["closed_loop"]:
+            continue
+        cells = [_number(None if f["closed_loop"][b.figure] is None
+                         else f["closed_loop"][b.figure] * b.scale, ".3f") for f in (old, new)]
+        lines.append(f"  {b.label:<12} {cells[0] + ' ' + b.unit:<32} {cells[1] + ' ' + b.unit:<14}"
+                     f" noise-free {b.text()}")
+    lines.append("  verify       " + (f"the proposed design misses {', '.join(lost)}, which the "
+                                      "running one meets" if lost else
+                                      "the proposed design keeps every noise-free bound the "
+                                      "running one meets"))
+    return "\n".join(lines)
+
+
+def _confirm(question: str, info: TextIO) -> bool:
+    print(f"{question} [y/N] ", end="", file=info, flush=True)
+    answer = sys.stdin.readline()
+    return answer.strip().lower() in ("y", "yes")
+
+
+def _idle_or_refuse(client: Client) -> None:
+    state = _payload(client.request("status")).get("state")
+    if state != "IDLE":
+        raise CommandFailed(f"the daemon is in {state}, not IDLE: the design model is swapped "
+                            "only in IDLE; release first ('gripperctl release'); nothing loaded")
+
+
+def cmd_retune(args: argparse.Namespace) -> int:
+    """identify -> redesign -> verify -> confirm -> load_model (``--from``: a proposal instead
+    of the identification; ``--revert``: revert_model)."""
+    info = sys.stderr if args.json else sys.stdout  # --json: stdout holds the one object
+    if args.revert:
+        given = [o for o, v in (("--from", args.from_file), ("--step", args.step),
+                                ("--repeats", args.repeats), ("--out", args.out)) if v]
+        if given:
+            raise UsageError(f"--revert takes no {', '.join(given)}")
+        with _client(args) as client:
+            reply = _model_request(client, "revert_model")
+        if args.json:
+            _print_json(reply)
+        else:
+            print(f"retune --revert: ok (state {_text(reply.get('state'))}): "
+                  f"{_model_line(reply)}")
+        return EXIT_OK
+    if args.from_file is not None and (args.step is not None or args.repeats is not None
+                                       or args.out is not None):
+        raise UsageError("--step, --repeats and --out are for the identification; --from skips "
+                         "it")
+    if not args.yes and not sys.stdin.isatty():
+        raise UsageError("retune asks before it loads the design and stdin is not a terminal: "
+                         "give --yes to load without asking")
+    from gripperd.design import design
+    from gripperd.retune import ModelError, adopt_model, compare, verify
+
+    pm = _read_proposal(Path(args.from_file)) if args.from_file is not None else None
+    step = None
+    if args.step is not None:
+        step = _value(parse_voltage, args.step)
+        if not (math.isfinite(step) and step > 0):
+            raise UsageError(f"--step must be a positive voltage, not {args.step!r}")
+    out = _writable(Path(args.out)) if args.out is not None else None
+    run = None
+    with _client(args) as client:
+        if pm is None:  # identify: grips, steps, releases
+            import tomllib
+
+            from gripperd.identification_run import (
+                DEFAULT_REPEATS,
+                DEFAULT_STEP_V,
+                ExperimentError,
+                format_run,
+                identify_on_daemon,
+            )
+            from gripperd.identify import IdentificationError
+
+            with _subscriber(args, topics=(TOPIC_TELEMETRY,)) as sub:
+                try:
+                    run = identify_on_daemon(
+                        client, sub, step_V=DEFAULT_STEP_V if step is None else step,
+                        repeats=DEFAULT_REPEATS if args.repeats is None else args.repeats,
+                        telemetry_wait_s=max(TELEMETRY_WAIT_S, args.timeout))
+                except (ExperimentError, IdentificationError) as exc:
+                    raise CommandFailed(str(exc)) from None
+            if not args.json:
+                print(format_run(run))
+            failed = run.failures()
+            if failed:
+                if args.json:
+                    _print_json({"identification": run.summary(), "loaded": False})
+                raise CommandFailed(f"identification refused: {failed[0]}"
+                                    + (f" (and {len(failed) - 1} more failed checks)"
+                                       if len(failed) > 1 else "") + "; nothing loaded")
+            text = run.proposal()
+            if out is not None:
+                _write_text(out, text)
+                print(f"proposal ([published_model]) written to {out}", file=info)
+            pm = tomllib.loads(text)["published_model"]
+        else:
+            _idle_or_refuse(client)
+        cfg = _daemon_config(client)
+        try:
+            _, new = adopt_model(cfg, {"published_model": pm})
+        except ModelError as exc:
+            if args.from_file is not None:
+                raise UsageError(f"{args.from_file}: {exc}") from None
+            raise CommandFailed(f"the identified model cannot be adopted: {exc}; nothing "
+                                "loaded") from None
+        old = design(cfg)
+        figures, lost = compare(old, new), verify(old, new)
+        summary = {"identification": None if run is None else run.summary(),
+                   "proposal": args.from_file if out is None else str(out), "model": pm,
+                   "compare": figures, "lost_bounds": lost}
+        if not args.json:
+            print(f"gripperctl retune  (gripperd at {args.endpoint})")
+            print(format_compare(figures, lost))
+        if lost:
+            if args.json:
+                _print_json({**summary, "loaded": False})
+            raise CommandFailed(f"verify: the proposed design misses {', '.join(lost)} "
+                                "(noise-free), which the running one meets; nothing loaded")
+        if not args.yes and not _confirm("load the proposed design into the daemon?", info):
+            if args.json:
+                _print_json({**summary, "loaded": False})
+            raise CommandFailed("not loaded: declined")
+        _idle_or_refuse(client)
+        reply = _model_request(client, "load_model", model=pm)
+    if args.json:
+        _print_json({**summary, "loaded": True, "reply": reply})
+    else:
+        print(f"retune: ok (state {_text(reply.get('state'))}): {_model_line(reply)}")
+    return EXIT_OK
+
+
 # ----------------------------------------------------------------------------- calibrate
 
 
@@ -1099,13 +1335,18 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
         return p
 
-    custom = {"status": cmd_status, "stats": cmd_stats}  # their own text; the rest generic
+    # their own text (load-model: its argument from a file); the rest generic
+    custom = {"status": cmd_status, "stats": cmd_stats, "load_model": cmd_load_model}
     for command in TABLE:
         p = add(command.name.replace("_", "-"),
                 custom.get(command.name) or _table_command(command), command.help)
         if command.cli is not None:
             p.add_argument(command.cli.field, metavar=command.cli.metavar, nargs="+",
                            help=command.cli.help + " (a space before the unit is fine)")
+        if command.name == "load_model":
+            p.add_argument("proposal", metavar="PROPOSAL.toml",
+                           help="a proposal with a [published_model] table ('gripperctl "
+                                "identify --out'); 'retune --from' compares and asks first")
         p.add_argument("--json", action="store_true",
                        help="one JSON object on stdout (the daemon's reply)")
     p = add("monitor", cmd_monitor,
@@ -1195,6 +1436,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
                    help="write the fitted model as a [published_model] TOML fragment")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p = add("retune", cmd_retune,
+            "identify, redesign, verify, load: identify the model in situ (as 'identify': grips "
+            "the ball, steps, releases), compute the design on it, compare it with the running "
+            "one, and after a confirmation load it into the daemon (load_model, in IDLE only)")
+    p.epilog = ("The proposed design must keep every noise-free closed-loop bound the running "
+                "one meets (else nothing is loaded, exit 1).  Exit status 1 also when the "
+                "identification fails its checks, the answer is not yes, or the daemon is not "
+                "IDLE for --from; 2 for a bad proposal file or no terminal without --yes; 3 "
+                "when the daemon refuses.")
+    p.add_argument("--from", dest="from_file", default=None, metavar="PROPOSAL.toml",
+                   help="adopt this proposal ([published_model], e.g. from 'identify --out') "
+                        "instead of identifying; the daemon must be IDLE")
+    p.add_argument("--revert", action="store_true",
+                   help="back to the design model of the daemon's configuration (revert_model; "
+                        "in IDLE only)")
+    p.add_argument("--yes", action="store_true",
+                   help="load without asking (needed when stdin is not a terminal)")
+    p.add_argument("--step", default=None, metavar="VOLTS",
+                   help="the identification's voltage step (default: 5 V, as 'identify')")
+    p.add_argument("--repeats", type=_positive_int, default=None, metavar="N",
+                   help="the identification's up/down step pairs (default: 20)")
+    p.add_argument("--out", default=None, metavar="PROPOSAL.toml",
+                   help="also write the identified proposal there")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object on stdout (identification, figures compared, reply); "
+                        "the question on stderr")
     p = add("calibrate", cmd_calibrate,
             "calibrate the force sensor's sensitivity S_n against the interferometer: with the "
             "jaws on the ball, open-loop voltage holds (move) from zero up to --max-force and "

@@ -56,6 +56,7 @@ from gripperd.endpoints import (
     fallback_runtime_dir,
 )
 from gripperd.engine import LoopEngine
+from gripperd.livemodel import Change, LiveModel
 from gripperd.messages import (
     MAX_REQUEST_BYTES,
     TOPIC_STATUS,
@@ -199,6 +200,8 @@ class Daemon:
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
         self.started_at = dt.datetime.now(dt.UTC).isoformat()
         self.warnings = sensor_warnings(cfg)  # placeholder/uncalibrated sensor values
+        # the design model in use (load_model, revert_model: gripperd/livemodel.py)
+        self.models = LiveModel(cfg, self.engine, on_swap=self._model_swapped)
         self._describe = self._build_describe()
         self._constant: dict[str, bytes] = {}  # cmd -> its payload's JSON, encoded once
         api0 = cfg.api
@@ -386,6 +389,27 @@ class Daemon:
                 k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
         return reply_ok(req.id, state=State(self.sup.state).name)
 
+    # ------------------------------------------------------------------ the design model
+    def load_model(self, model: dict[str, Any]) -> dict[str, Any]:
+        """``load_model``: in IDLE, ``model`` as the design model, its design computed here in
+        the loop's thread (gripperd/livemodel.py); describe and the log follow."""
+        return self._model_logged(self.models.load(model, self.stalled_s))
+
+    def revert_model(self) -> dict[str, Any]:
+        """``revert_model``: in IDLE, back to the configured design."""
+        return self._model_logged(self.models.revert(self.stalled_s))
+
+    def _model_swapped(self) -> None:
+        """After a swap: describe says the design in use (encoded afresh when next asked)."""
+        self._describe = self._build_describe()
+        self._constant.pop("describe", None)
+
+    def _model_logged(self, change: Change) -> dict[str, Any]:
+        if change.log is not None:
+            self.log.info("design model", **change.log)
+        self.notifier.watchdog_if_due(time.monotonic_ns())
+        return change.reply
+
     def _housekeep_logs(self) -> None:
         """Once a second: one line for the log lines suppressed by the throttle."""
         t = time.monotonic()
@@ -414,7 +438,8 @@ class Daemon:
         return reply
 
     def _build_describe(self) -> dict[str, Any]:
-        rep = design_report(self.cfg, self.engine.design)
+        cfg = self.engine.cfg  # the configuration of the design in use (load_model)
+        rep = design_report(cfg, self.engine.design)
         keys = ("A", "B", "C", "Kc", "Lc", "kalman_gain", "kalman_predictor_gain",
                 "model_source", "kalman_source", "operating_voltage_V", "closed_loop",
                 "estimate_error_std_N")
@@ -424,9 +449,10 @@ class Daemon:
             "n_states": self.engine.comp.n,
             "columns": list(field_names(self.engine.comp.n)),
             "column_descriptions": dict(BASE_FIELDS),
-            "config_toml": self.cfg.source_text,
-            "config_json": self.cfg.model_dump(mode="json"),
+            "config_toml": cfg.source_text,
+            "config_json": cfg.model_dump(mode="json"),
             "design": {k: rep[k] for k in keys},
+            "model": self.models.info,
             "started_at": self.started_at,
             "rig": self.rig.name,
         }
@@ -440,7 +466,7 @@ class Daemon:
             "ticks": self.engine.ticks,
             "late_ticks": late,
             "missed_deadlines": self.clock.missed if self.clock is not None else 0,
-            "consecutive_late": self.engine.consecutive_late,
+            "consecutive_late": max(0, self.engine.consecutive_late),  # < 0: excused
             "lateness_p99_s": _num(lat.cached_s(0.99)) if lat else None,
             "lateness_max_s": lat.max_ns * 1e-9 if lat else None,
             "compute_p50_s": _num(self.compute.cached_s(0.5)),
@@ -485,6 +511,7 @@ class Daemon:
             "link_loss": self.link_loss,
             "hardening": self.hardening.results,
             "version": __version__,
+            "model": self.models.info["source"],  # the design model: configured or loaded
         }
 
     def stats(self) -> dict[str, Any]:

@@ -125,6 +125,21 @@ class LoopEngine:
         """Hand over the partly filled telemetry block."""
         self.telemetry.emit()
 
+    def use_design(self, cfg: Config, d: Design) -> None:
+        """Run design ``d`` (``cfg``: the configuration it was computed from) from the next tick
+        on: a new compensator, swapped into the supervisor in IDLE only
+        (``Supervisor.use_compensator``: CommandError otherwise, and nothing changes).  Called
+        between ticks, never inside ``run``."""
+        comp = LqgCompensator(d)
+        self.sup.use_compensator(comp)
+        self.cfg, self.design, self.comp = cfg, d, comp
+
+    def excuse_late(self, ticks: int) -> None:
+        """The next ``ticks`` late ticks in a row do not count towards the LATE_TICKS fault: a
+        pause the loop took on purpose in IDLE (a design computed there) leaves the device
+        clock a backlog of samples to serve late.  Any tick on time ends the excuse."""
+        self.consecutive_late = min(self.consecutive_late, 0) - max(0, int(ticks))
+
 
 class Recorder:
     """A telemetry sink that keeps every block (simulations, tests)."""

@@ -82,6 +82,14 @@ class LoopHealth(_Open):
     degraded: bool
 
 
+class ModelInfo(_Open):
+    """The design model in use: the configuration's, or one loaded by ``load_model``."""
+
+    source: Literal["configured", "loaded"]
+    modes: list[list[float]] = Field(description="(frequency Hz, damping ratio) of each mode")
+    dc_gain_N_per_V: float
+
+
 class Status(_Open):
     """The status object: the ``status`` reply's payload and each ``STS\\0`` frame."""
 
@@ -99,6 +107,8 @@ class Status(_Open):
     loop: LoopHealth
     hardening: dict[str, str]
     version: str
+    model: Literal["configured", "loaded"] | None = Field(
+        default=None, description="the design model in use (describe: its modes)")
 
 
 class Histogram(_Open):
@@ -131,6 +141,16 @@ class Describe(_Open):
     design: dict[str, Any]
     started_at: str = Field(description="ISO 8601, UTC")
     rig: str
+    model: ModelInfo | None = None
+
+
+class ModelChange(_Open):
+    """``load_model`` and ``revert_model``: the state, the design model now in use, and how
+    long the loop's thread spent computing it (the loop misses its deadlines meanwhile)."""
+
+    state: STATES
+    model: ModelInfo
+    design_s: float
 
 
 class Limits(_Open):
@@ -161,7 +181,8 @@ def _reply(name: str, payload: type[BaseModel]) -> type[BaseModel]:
 
 _PAYLOADS: dict[str, type[BaseModel]] = {"status": Status, "stats": Stats,
                                          "describe": Describe, "limits": Limits,
-                                         "version": Version}
+                                         "version": Version, "load_model": ModelChange,
+                                         "revert_model": ModelChange}
 REPLIES: dict[str, type[BaseModel]] = {
     c.name: _reply(c.name, _PAYLOADS.get(c.name, StateChange if not c.query else _Open))
     for c in TABLE}

@@ -63,10 +63,11 @@ class Supervisor:
         self.dt = dt
         self.v0 = cfg.design.operating_voltage_V
         self.input_map = InputMap(cfg)
-        self._grip_step, self._step_counts, _ = build_grip_step(compensator, self.input_map,
-                                                                self.safety)
+        self._base_map = self.input_map
+        self._step_counts = [0, 0]  # [clamped, slewed] of the fused GRIP steps, all of them
         self.v_design = self.v0
-        # gain scheduling: one input map and fused step per volt over the range (built once)
+        # gain scheduling: one input map and fused step per volt over the range (the maps built
+        # once; the steps by _build_steps, again when the compensator is swapped)
         self.schedule: dict[int, tuple[InputMap, object, list[int]]] = {}
         self.detecting = cfg.design.schedule == "contact"
         if self.detecting:
@@ -75,9 +76,8 @@ class Supervisor:
             hi = min(hi, cfg.limits.voltage_max_V - 1.0)  # never creep past the limit
             for volts in range(math.ceil(lo), math.floor(hi) + 1):
                 imap = InputMap(cfg, float(volts), curves, points=2001)
-                step, _, _ = build_grip_step(compensator, imap, self.safety,
-                                             counts=self._step_counts)
-                self.schedule[volts] = (imap, step, self._step_counts)
+                self.schedule[volts] = (imap, None, self._step_counts)
+        self._build_steps()
         self._detect = False
         self.schedule_lo = float(min(self.schedule)) if self.schedule else 0.0
         self.detect_step = cfg.limits.detect_slew_V_per_s * dt
@@ -105,18 +105,8 @@ class Supervisor:
         self._p_k = self._p_n = 0
         self.tare_ticks = max(1, round(cfg.loop.tare_s / dt))
         self.settle_ticks = max(1, round(cfg.loop.settle_s / dt))
-        n = compensator.n
-        self._n = n
-        self._s = compensator.s
-        # the estimator's gain schedule (gripperd/design.py): one per measurement variance,
-        # stages restarted at every reference change; TARE selects the variance when adaptive
-        d = compensator.design
-        self._schedules = d.gain_schedules
         self.noise_adaptive = cfg.design.noise_adaptive
-        self.gain_level = d.nominal_schedule
-        self._stages = self._schedules[self.gain_level].stages if self._schedules else ()
-        self._stage = 0
-        self._stage_left = 0  # ticks until the next stage (0: in the last one, for good)
+        self._use_estimator()
         self.tare_noise_V = math.nan  # Vout rms measured by the last TARE
         self._acc2 = 0.0
         # mutable state, all scalars
@@ -138,6 +128,58 @@ class Supervisor:
         self.hold_dv = 0.0
         self.tick_index = 0
         self.events: deque[tuple[int, str, str]] = deque(maxlen=4096)
+
+    # ------------------------------------------------------------------ the compensator
+    def _build_steps(self) -> None:
+        """The fused GRIP steps of ``self.comp``: at V_in0 and at each scheduled volt, sharing
+        one pair of safety counters; the one in use follows the input map in use."""
+        comp, counts = self.comp, self._step_counts
+        base, _, _ = build_grip_step(comp, self._base_map, self.safety, counts=counts)
+        current = base
+        for volts, (imap, _, c) in self.schedule.items():
+            step, _, _ = build_grip_step(comp, imap, self.safety, counts=counts)
+            self.schedule[volts] = (imap, step, c)
+            if imap is self.input_map:
+                current = step
+        self._grip_step = current
+
+    def _use_estimator(self) -> None:
+        """The estimator's state and gain schedule of ``self.comp`` (gripperd/design.py): one
+        schedule per measurement variance, stages restarted at every reference change."""
+        comp = self.comp
+        self._n = comp.n
+        self._s = comp.s
+        d = comp.design
+        self._schedules = d.gain_schedules
+        self.gain_level = d.nominal_schedule
+        self._stages = self._schedules[self.gain_level].stages if self._schedules else ()
+        self._stage = 0
+        self._stage_left = 0  # ticks until the next stage (0: in the last one, for good)
+
+    def check_idle(self, what: str) -> None:
+        """CommandError unless in IDLE: ``latched`` in ESTOP or FAULT, ``bad_state`` otherwise
+        (``what``: the message's subject)."""
+        self._blocked()
+        if self.state != _IDLE:
+            raise CommandError("bad_state", f"{what} only in IDLE (state "
+                               f"{State(self.state).name}): release first")
+
+    def use_compensator(self, comp: LqgCompensator) -> None:
+        """Run on ``comp`` (another design) from now on: in IDLE only, else CommandError and
+        nothing changes.  Bumpless: IDLE commands 0 V and runs no estimator, TARE and APPROACH
+        do not use it, and GRIP entry restarts it from the steady state of the voltage then
+        applied (``_enter_grip``: ``comp.reset``), so nothing of the old estimator's state is
+        used.  The tare stands (a sensor figure); a noise-adaptive design gets the gains of the
+        variance the last TARE measured, as TARE would have chosen them."""
+        self.check_idle("the design model is swapped")
+        if comp.n != self._n:
+            raise ValueError(f"the new compensator has {comp.n} states, the running one "
+                             f"{self._n} (the telemetry's columns are fixed)")
+        self.comp = comp
+        self._build_steps()
+        self._use_estimator()
+        if self.noise_adaptive and self._schedules and self.tare_noise_V == self.tare_noise_V:
+            self._select_noise_level(self.tare_noise_V ** 2)
 
     # ------------------------------------------------------------------ commands
     def limits(self) -> dict[str, float]:

@@ -31,9 +31,14 @@ def test_every_command_has_a_gripperctl_subcommand_and_a_docs_entry():
     assert rows <= set(COMMANDS), rows - set(COMMANDS)
 
 
+EXAMPLES = {"model": {"sample_rate_Hz": 20000.0, "A": [[0.5]], "B": [1.0], "C": [1.0]}}
+"""A valid value of each required argument that is not a number."""
+
+
 def test_request_models_come_from_the_table():
     for c in TABLE:
-        args = {f: (1e-6 if t is not bool else True) for f, t, d in c.fields if d is ...}
+        args = {f: EXAMPLES.get(f, 1e-6 if t is not bool else True)
+                for f, t, d in c.fields if d is ...}
         req = parse_request(json.dumps({"v": 1, "cmd": c.name, **args}).encode())
         assert req.cmd == c.name and type(req) is c.model
 
