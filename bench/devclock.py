@@ -34,6 +34,7 @@ import numpy as np
 
 from gripperd.config import Config, load_config
 from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq import CATCH_UP_MAX_S
 from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
@@ -322,7 +323,10 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None) -> dict
     b = gripping(cfg)
     eng = b.engine
     vout = b.rig.readout.read_vout()
-    frames = (3 * n + 2 * n // 10 + 4000) // block + 100
+    # what the run takes, and what the first refill reads through (the link always has the next
+    # frame ready: the driver's catch-up ends on its sample bound, daq.CATCH_UP_MAX_S)
+    catch_up = round(CATCH_UP_MAX_S * cfg.loop.rate_Hz)
+    frames = (3 * n + 2 * n // 10 + 4000 + catch_up) // block + 100
     link = ScriptedLink(block=block, frames=frames, delay=cfg.design.transport_delay_samples,
                         vout_code=dp.volts_to_code(vout, cfg.readout.adc_min_V,
                                                    cfg.readout.adc_max_V))

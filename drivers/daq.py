@@ -843,13 +843,15 @@ class SerialDaq:
         queue in the link; the tty layer hands them over a few kB per read, so one read does
         not show how deep the queue is.  The queue is drained when, the link read empty, two
         frames in a row come at least half a block period apart (a queue delivers them back
-        to back).  At most ``CATCH_UP_MAX_S``; the loop then starts on what it has (its late
-        ticks say so)."""
+        to back).  At most ``CATCH_UP_MAX_S`` of time and of samples (a link that always has
+        the next frame ready, a simulated one, ends there); the loop then starts on what it has
+        (its late ticks say so)."""
         block = frames[-1][1] if frames else 1
         pace_s = 0.5 * block * self.period_s
         t_end = self._now() + CATCH_UP_MAX_S
+        last_idx = frames[-1][0] + CATCH_UP_MAX_S / self.period_s if frames else math.inf
         t_last: float | None = None  # arrival of the last frame that came to an empty link
-        while self._now() < t_end:
+        while self._now() < t_end and (not frames or frames[-1][0] < last_idx):
             self._pump(block=False)
             if self._in_frames:  # more was queued: take it all, start over
                 frames += self._in_frames
