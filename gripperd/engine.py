@@ -43,6 +43,7 @@ class LoopEngine:
         self.late_ticks = 0
         self.consecutive_late = 0
         self.driver_errors = 0
+        self.last_driver_error: str | None = None  # the message of the last DriverError
 
     def run(self, max_ticks: int, until: Callable[[], bool] | None = None,
             check_every: int = 1, compute: Histogram | None = None) -> int:
@@ -79,8 +80,9 @@ class LoopEngine:
                 v = tick(vout)
                 write(v)
                 f_ifm = k_ifm * ifm()
-            except DriverError:
+            except DriverError as exc:
                 self.driver_errors += 1
+                self.last_driver_error = str(exc)
                 sup.fail(Fault.DRIVER)
                 with contextlib.suppress(DriverError):
                     write(0.0)
