@@ -70,9 +70,10 @@ class LqgCompensator:
     measurement-update gain in use (``set_gain`` switches it, bumplessly: the state carries over).
     """
 
-    def __init__(self, d: Design):
+    def __init__(self, d: Design, plain: bool = False):
         n = d.model.A.shape[0]
         self.n = n
+        self.plain = plain  # the time update as the matrix product (tickcode.time_update)
         self.design = d
         self.s: list[float] = [0.0] * (n + 1)
         # the measurement-update gain, switched in place between the design's gain stages
@@ -92,7 +93,7 @@ class LqgCompensator:
             "def predict(u, s=s, g=g):",
             tickcode.load_state(n),
             *advance,
-            *tickcode.time_update(d, "u"),
+            *tickcode.time_update(d, "u", plain=plain),
         ]
         self.source = "\n".join(lines) + "\n"
         ns = tickcode.compile_tick(self.source, "lqg-tick", {"s": self.s, "m": self.m,

@@ -26,22 +26,32 @@ from gripperd.safety import SafetyChain
 from gripperd.tickcode import lit as _lit
 
 
+def _steps(table: list[float]) -> list[float]:
+    """The differences of neighbouring entries: the interpolation ``t[i] + f (t[i+1] - t[i])``
+    reads one precomputed float instead of two entries and a subtraction (the same float)."""
+    return [b - a for a, b in zip(table, table[1:], strict=False)]
+
+
 def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
                     counts: list[int] | None = None
                     ) -> tuple[Callable[[float, float, float], float], list[int], str]:
     """(step, counts, source): the fused GRIP tick for these pieces (``counts``, when given,
-    is shared: the steps of several operating points count into one list)."""
+    is shared: the steps of several operating points count into one list).  The time update
+    is written as the compensator's is (``comp.plain``: the matrix product)."""
     d = comp.design
     n = comp.n
     v0 = imap.v0
     control, advance = gain_error_lines(d, n, "ue", fused=True)
     lines = [
-        "def step(y, r, v_prev, s=s, m=m, g=g, counts=counts, vt=vt, ut=ut, sqrt=sqrt):",
-        *tickcode.measurement_update(d),
-        tickcode.force_estimate(d),
+        "def step(y, r, v_prev, s=s, m=m, g=g, counts=counts, vt=vt, vd=vd, ut=ut, ud=ud,"
+        " sqrt=sqrt, floor=floor):",
+        # the posterior stays in locals: s[:n] is written once, with the next tick's prior
+        *tickcode.measurement_update(d, store=False),
+        tickcode.force_estimate(d, local="F"),
         tickcode.control_law(d),
         *control,
         "    if u != u:",
+        "    " + tickcode.store_state(n),  # as the composition leaves it: the posterior
         "        return u",
     ]
     # input map: u -> v
@@ -55,12 +65,11 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
             lines += [
                 "    if u >= 0.0:",
                 f"        q = u*{_lit(1.0 / imap._u_step)}",
-                "        i = int(q)",
+                "        i = floor(q)",  # q >= 0: floor is int's truncation (a faster call)
                 f"        if i >= {last}:",
                 f"            v = {_lit(imap._v_tab[-1])} + (q - {last})*{_lit(imap._u_step)}",
                 "        else:",
-                "            a = vt[i]",
-                "            v = a + (q - i)*(vt[i + 1] - a)",
+                "            v = vt[i] + (q - i)*vd[i]",
                 "    else:",
                 *("    " + q for q in quad),
             ]
@@ -91,23 +100,24 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
             lines += [
                 f"    if v >= {_lit(v0)}:",
                 f"        q = (v - {_lit(v0)})*{_lit(1.0 / imap._v_step)}",
-                "        i = int(q)",
+                "        i = floor(q)",
                 f"        if i >= {last}:",
                 f"            ue = {_lit(imap._u_tab[-1])}",
                 "        else:",
-                "            a = ut[i]",
-                "            ue = a + (q - i)*(ut[i + 1] - a)",
+                "            ue = ut[i] + (q - i)*ud[i]",
                 "    else:",
                 f"        {quad_eq}",
             ]
         else:
             lines.append(f"    {quad_eq}")
     lines += advance
-    lines += tickcode.time_update(d, "ue")
+    lines += tickcode.time_update(d, "ue", force="F", plain=comp.plain)
     lines.append("    return v")
     source = "\n".join(lines) + "\n"
     counts = counts if counts is not None else [0, 0]
     ns: dict[str, object] = {"s": comp.s, "m": comp.m, "g": comp.g, "counts": counts,
-                             "vt": imap._v_tab, "ut": imap._u_tab, "sqrt": math.sqrt}
+                             "vt": imap._v_tab, "vd": _steps(imap._v_tab),
+                             "ut": imap._u_tab, "ud": _steps(imap._u_tab), "sqrt": math.sqrt,
+                             "floor": math.floor}
     tickcode.compile_tick(source, "grip-step", ns)
     return ns["step"], counts, source  # type: ignore[return-value]
