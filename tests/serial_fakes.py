@@ -119,6 +119,7 @@ class FakeFirmware:
         self.nak: dict[int, int] = {}
         self.flags_or = 0
         self.vout_codes = lambda j: 0
+        self.output_lag = lambda tag: 0  # samples an output reached the device after its slot
         self.fail_reads = False
         self.silent = False
         self.reads = 0
@@ -216,7 +217,8 @@ class FakeFirmware:
         self._send(T.ACK, self.k, 0, dp.ack_payload(c.req_id, c.opcode, res))
 
     def _apply(self, slot: int) -> None:
-        due = [t for t in self.outputs if t + self.delay <= slot and t > self.applied[0]]
+        due = [t for t in self.outputs
+               if t + self.delay + self.output_lag(t) <= slot and t > self.applied[0]]
         if due:
             t = max(due)
             code = self.outputs[t]

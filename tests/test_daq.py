@@ -133,6 +133,20 @@ def test_delay_measured_from_the_echo(delay, block):
     assert fw.config == dp.Configure(block, 50, 0, 2) and fw.limits.dac_max_code == CODE_MAX
 
 
+def test_delay_is_what_most_outputs_saw():
+    """An output that reached the device late was applied later: a few of them (a host that
+    stalled for a moment) do not change the measured delay; most of them are refused."""
+    fw = FakeFirmware(delay=5, block=4)
+    fw.output_lag = lambda tag: 7 if (tag // 20) % 10 == 0 else 0  # runs of 20, 1 in 10
+    daq = make(fw, delay_measure_samples=800)
+    assert daq.connect() == 5
+    assert daq.stats.delay_min_samples == 5 and daq.stats.delay_max_samples > 5
+    fw = FakeFirmware(delay=5, block=4)
+    fw.output_lag = lambda tag: 3 * ((tag // 20) % 4)  # 0, 3, 6, 9 late: no delay most saw
+    with pytest.raises(DriverError, match="most outputs reached the DAQ late"):
+        make(fw, delay_measure_samples=800).connect()
+
+
 def test_no_echo_means_no_delay():
     fw = FakeFirmware(echo=False)
     with pytest.raises(DriverError, match="echoed no applied output"):
