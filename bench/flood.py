@@ -1,7 +1,7 @@
 """A status flood at 10x the per-client limit against the 20 kHz loop (host clock, simulated rig:
 config/paper.toml, the design-model plant, which runs in real time).
 
-    .venv/bin/python bench/flood.py [--phase-s 20] [--repeats 3] [--factor 10]
+    .venv/bin/python bench/flood.py [--phase-s 20] [--repeats 3] [--factor 10] [--no-rt]
 
 Alternates idle and flood phases of the same daemon (so both are measured side by side on the
 same machine, under the same load from elsewhere): in every phase a well-behaved client asks
@@ -142,9 +142,10 @@ def main() -> int:
     ap.add_argument("--factor", type=float, default=10.0)
     # the design-model plant: the truth plant of sim.toml is slower than real time
     ap.add_argument("--config", type=Path, default=ROOT / "config" / "paper.toml")
-    ap.add_argument("--rt", action=argparse.BooleanOptionalAction, default=False,
-                    help="the daemon's real-time hardening (FIFO priority, mlockall); off: "
-                         "the loop shares the CPU with the clients as any process would")
+    ap.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
+                    help="the daemon's real-time hardening, as the service runs it (SCHED_FIFO, "
+                         "mlockall; needs the privilege); --no-rt: the loop shares the CPU with "
+                         "the clients as any process would")
     args = ap.parse_args()
     limit = load_config(args.config).api.client_rate_Hz
     with tempfile.TemporaryDirectory(prefix="gflood", dir="/tmp") as d:
