@@ -47,10 +47,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 import scipy.signal
 
 from gripperd.config import ActuatorParams, Config
@@ -223,6 +225,47 @@ class FlickerNoise:
         return out
 
 
+@dataclass(frozen=True)
+class TruthLinearisation:
+    """The truth plant's tick map linearised at a held grip (``TruthRig.linearisation``):
+    x+ = A x + B u + G w,  F = C x,  Vout = Cm x + v  (deviations from the grip point).
+
+    u is the commanded voltage's deviation (V) and w the amplifier's input noise (V, at the
+    actuator, after the delay and the bandwidth); F is the sensing arm's force as the sensor's
+    calibration reads it (k_cal y_b / (1 + e): the interferometer force "as calibrated", what the
+    acceptance figures judge), Vout the MS3110 output (V).  States: the contact chain [y_a - gap,
+    dy_a/dt, y_b, dy_b/dt, sensor filter...], the amplifier's bandwidth state, the delay line
+    (``states`` names them; the first ``n_mechanical`` are the arms').  The variances are the
+    white parts of the noise: the paper's plus the DAC's and the ADC's quantisation (1/f and
+    mains are not white and not in them)."""
+
+    A: np.ndarray
+    B: np.ndarray
+    G: np.ndarray
+    C: np.ndarray
+    Cm: np.ndarray
+    dt: float
+    input_noise_variance_V2: float
+    measurement_noise_variance_V2: float
+    states: tuple[str, ...]
+    n_mechanical: int
+    operating_voltage_V: float
+    grip_voltage_V: float
+    contact_force_N: float
+    grip_force_N: float
+
+    def dc_gain(self) -> float:
+        """Static force per volt of command (N/V)."""
+        n = self.A.shape[0]
+        return float((self.C @ np.linalg.solve(np.eye(n) - self.A, self.B))[0, 0])
+
+    def modes(self) -> list[tuple[float, float]]:
+        """(Hz, damping ratio) of the mechanical part's discrete poles (as continuous ones)."""
+        m = self.n_mechanical
+        s = np.log(np.linalg.eigvals(self.A[:m, :m]).astype(complex)) / self.dt
+        return sorted((abs(p) / 2 / math.pi, -p.real / abs(p)) for p in s if p.imag > 0)
+
+
 class TruthRig(SimulatedBench):
     """The simulated bench with the truth plant (``gripperd.drivers.sim.SimRig(cfg)`` returns one
     when ``cfg.sim.plant == "truth"``): the same HAL objects, another plant."""
@@ -305,6 +348,9 @@ class TruthRig(SimulatedBench):
         f_row = 4 if poles else 2
         self.contact_continuous = (A, B)
         Phi, Gam = _discretise(A, B, ts)
+        self.contact_discrete = (Phi, Gam)
+        self._f_row = f_row
+        self._k_tan = k_tan
         lam_c, beta_c, V_c, W_c = _modal(Phi, Gam)
         self._V_c, self._W_c = V_c, W_c
         self._contact, self._z_c = _linear_update(lam_c, beta_c, V_c[[0, 2, f_row]], "contact")
@@ -322,6 +368,7 @@ class TruthRig(SimulatedBench):
         resid = np.interp(gap + grid, curve_y, curve_g) - g0 - k_tan * grid
         self._r_off, self._r_sl = _slope_table(r_lo, h_r, resid)
         self._r_lo, self._inv_hr = r_lo, 1.0 / h_r
+        self._r_hi = r_hi
         self._g0 = g0
         self._drive_c = lever_c
 
@@ -453,6 +500,92 @@ class TruthRig(SimulatedBench):
         A = self.contact_continuous[0][:4, :4]
         poles = [p for p in np.linalg.eigvals(A) if p.imag > 0]
         return sorted((abs(p) / 2 / math.pi, -p.real / abs(p)) for p in poles)
+
+    def linearisation(self, force_step_N: float, operating_voltage_V: float | None = None
+                      ) -> TruthLinearisation:
+        """This plant's exact tick map linearised where the loop holds it: at rest at
+        ``operating_voltage_V`` (default: the design's V_in0), the sensed force raised by
+        ``force_step_N`` (the loop holds the *sensed* force, so the sensing arm moves by
+        (1 + e) force_step_N / k_cal).  The contact chain's ZOH step is this plant's own, the
+        suspension's residual enters from the tick's start as in the tick (its slope at the grip
+        point), the drive c_t V^2 is linearised at the grip voltage; the delay line and the
+        amplifier's bandwidth are the tick's; see ``TruthLinearisation``."""
+        cfg, tp = self.cfg, self.truth
+        v0 = cfg.design.operating_voltage_V if operating_voltage_V is None \
+            else float(operating_voltage_V)
+        k_cal = cfg.sensing.measured_tip_stiffness_N_per_m
+        e = tp.sensitivity_error
+        k0, k_b = self.ball_stiffness_N_per_m, self.sensing_stiffness_N_per_m
+        k_s = self.contact_stiffness_N_per_m
+        r2 = Actuator(cfg.actuator).lever ** 2
+        stiff = self._k_tan + r2 * k_s  # static: stiff * ya + r(ya) = c_t lever V^2 - g0
+        r_last = RESIDUAL_SEGMENTS - 1
+
+        def seg(ya: float) -> int:
+            return min(max(int((ya - self._r_lo) * self._inv_hr), 0), r_last)
+
+        def residual(ya: float) -> float:
+            i = seg(ya)
+            return self._r_off[i] + self._r_sl[i] * ya
+
+        def static_ya(volts: float) -> float:
+            f = self._drive_c * volts * volts - self._g0
+            h = lambda ya: stiff * ya + residual(ya) - f  # noqa: E731
+            if h(0.0) >= 0.0:  # not in contact at this voltage: at the touch point
+                return 0.0
+            return float(scipy.optimize.brentq(h, 0.0, self._r_hi, xtol=1e-18))
+
+        ya0 = static_ya(v0)
+        yb0 = ya0 * k0 / (k0 + k_b)
+        yb = yb0 + (1.0 + e) * force_step_N / k_cal
+        ya = yb * (k0 + k_b) / k0
+        v_grip = math.sqrt((self._g0 + stiff * ya + residual(ya)) / self._drive_c)
+
+        Phi, Gam = self.contact_discrete
+        nc = Phi.shape[0]
+        a_c = Phi - self._r_sl[seg(ya)] * (Gam @ np.eye(1, nc, 0))  # r'(ya) y_a, held
+        g_v = Gam * (2.0 * self._drive_c * v_grip)  # contact states per volt at the actuator
+        amp = 1 if tp.amplifier_bandwidth_Hz > 0.0 else 0
+        nd = tp.transport_delay_samples
+        n = nc + amp + nd
+        i_amp, i_del = nc, nc + amp
+        A, B, G = np.zeros((n, n)), np.zeros((n, 1)), np.zeros((n, 1))
+        # the command reaching the amplifier: u_d = ed x + fd u (the delay line's oldest)
+        ed, fd = np.zeros((1, n)), 1.0
+        if nd:
+            ed[0, i_del], fd = 1.0, 0.0
+            for j in range(nd - 1):
+                A[i_del + j, i_del + j + 1] = 1.0
+            B[i_del + nd - 1, 0] = 1.0
+        # the actuator's voltage over the tick: va = ea x + fa u (+ the input noise)
+        ea, fa = ed, fd
+        if amp:
+            a, b = self._a_amp, self._b_amp
+            A[i_amp] = (1.0 - a) * ed[0]
+            A[i_amp, i_amp] += a
+            B[i_amp, 0] = (1.0 - a) * fd
+            ea = (1.0 - b) * ed
+            ea[0, i_amp] += b
+            fa = (1.0 - b) * fd
+        A[:nc, :nc] = a_c
+        A[:nc] += g_v @ ea
+        B[:nc] += g_v * fa
+        G[:nc] = g_v
+        C, Cm = np.zeros((1, n)), np.zeros((1, n))
+        C[0, 2] = k_cal / (1.0 + e)
+        Cm[0, self._f_row] = k_cal / (cfg.sensing.sensitivity_N_per_V * (1.0 + e))
+        names = ["y_a - gap", "dy_a/dt", "y_b", "dy_b/dt"]
+        names += [f"filter {j}" for j in range(nc - 4)]
+        names += ["amplifier"] * amp + [f"delay {j}" for j in range(nd)]
+        dac_lsb = self.amplifier._lsb
+        return TruthLinearisation(
+            A=A, B=B, G=G, C=C, Cm=Cm, dt=self.period_s,
+            input_noise_variance_V2=self._stds[1] ** 2 + dac_lsb**2 / 12.0,
+            measurement_noise_variance_V2=self.measurement_noise_std_V**2
+            + self._adc_lsb**2 / 12.0,
+            states=tuple(names), n_mechanical=4, operating_voltage_V=v0,
+            grip_voltage_V=v_grip, contact_force_N=k_cal * yb0 / (1.0 + e),
+            grip_force_N=k_cal * yb / (1.0 + e))
 
     def remove_ball(self) -> None:
         """The ball falls out (or is taken away): the jaw is released and closes freely."""

@@ -94,3 +94,51 @@ def pass_counts(summaries: Iterable[Mapping[str, Any]],
            for b in bounds}
     all_met = sum(1 for s in rows if not misses(s, bounds))
     return {"n": len(rows), "pass": per, "pass_all": all_met}
+
+
+def classify_misses(summaries: Iterable[Mapping[str, Any]], floors: Iterable[Mapping[str, Any]],
+                    bounds: Iterable[Bound] = SPEC_BOUNDS) -> list[dict[str, str]]:
+    """Each miss of ``summaries[i]`` against ``floors[i]``, the same run by a reference that
+    knows more (the Monte Carlo oracle: the LQG designed on that draw's exact plant):
+    ``"unreachable"`` when the floor misses that bound too, ``"reachable"`` when it meets it,
+    ``"unmeasured"`` when the floor run failed.  One dict {label: class} per run (empty: no
+    miss); a run that failed (fault, no grip) where the floor did not misses ``"failed"``,
+    reachable."""
+    bounds = tuple(bounds)
+    out: list[dict[str, str]] = []
+    for s, f in zip(summaries, floors, strict=True):
+        missed = misses(s, bounds)
+        if "failed" in f:
+            out.append({label: "unmeasured" for label in missed})
+            continue
+        floor_missed = set(misses(f, bounds))
+        if missed == ["failed"]:  # a run that faulted or never gripped: never a floor's
+            out.append({"failed": "reachable"})
+            continue
+        out.append({label: "unreachable" if label in floor_missed else "reachable"
+                    for label in missed})
+    return out
+
+
+REACHABILITY = ("unreachable", "reachable", "unmeasured")
+
+
+def reachability_counts(classes: Iterable[Mapping[str, str]],
+                        bounds: Iterable[Bound] = SPEC_BOUNDS) -> dict[str, Any]:
+    """Counts of ``classify_misses``: per bound (by figure) how many runs miss it and how many
+    of those misses are unreachable / reachable / unmeasured; per run, how many miss anything,
+    how many of those miss only unreachable bounds, and ``pass_or_unreachable``: the runs that
+    meet every bound a linear controller knowing the plant meets (computed, never typed)."""
+    bounds = tuple(bounds)
+    rows = list(classes)
+    per: dict[str, dict[str, int]] = {}
+    for b in bounds:
+        per[b.figure] = {"missed": sum(1 for c in rows if b.label in c),
+                         **{k: sum(1 for c in rows if c.get(b.label) == k)
+                            for k in REACHABILITY}}
+    missing = [c for c in rows if c]
+    only_unreachable = sum(1 for c in missing if all(v == "unreachable" for v in c.values()))
+    some_reachable = sum(1 for c in missing if any(v == "reachable" for v in c.values()))
+    return {"n": len(rows), "per_bound": per, "missed_any": len(missing),
+            "only_unreachable": only_unreachable, "some_reachable": some_reachable,
+            "pass_or_unreachable": len(rows) - len(missing) + only_unreachable}

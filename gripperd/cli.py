@@ -117,6 +117,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         if "n" not in exp.options:
             raise UsageError(f"simulate {exp.name} takes no --n")
         options["n"] = args.n
+    if args.oracle:
+        if "oracle" not in exp.options:
+            raise UsageError(f"simulate {exp.name} takes no --oracle")
+        options["oracle"] = True
     cfg = load_config(args.config)
     result = exp.load()(cfg, args.seed, args.plot, **options)
     _emit(result.summary, args.json, result.text)
@@ -305,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: config sim.seed)")
     p.add_argument("--n", type=int, default=None, metavar="N",
                    help="number of draws, for the experiments that take it")
+    p.add_argument("--oracle", action="store_true",
+                   help="montecarlo: also the LQG designed on each draw's exact plant, and "
+                   "each miss of the default classified reachable or unreachable")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--plot", type=Path, default=None, metavar="FILE.png",
                    help="write the figure to this PNG file")

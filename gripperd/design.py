@@ -284,17 +284,134 @@ def with_input_disturbance(model: StateSpace) -> StateSpace:
     return StateSpace(A, B, C, model.dt)
 
 
-def design(cfg: Config, reference_N: float = 10e-6) -> Design:
-    """The LQG design from a configuration: the paper's, with an optional transport delay and
-    an optional disturbance observer (``design.offset_free``)."""
+@dataclass(frozen=True)
+class PlantModel:
+    """What a design is computed on: the controlled plant with its chain, where its noises enter,
+    its LQR state weight and its white-noise variances.
+
+    ``plant``: x+ = A x + B u, F = C x (u the model input, V; F the force deviation, N); ``G``
+    (n, 1): the column the input noise (variance ``input_variance_V2``) enters by; ``Cm`` (1, n):
+    the measurement in newtons, Vout = Cm x / S_n + v (variance ``measurement_variance_V2``);
+    ``Q``: the LQR weight on x (R comes from ``weights``); ``base_states``: the states of the
+    model before any chain was added (the paper's printed Kalman gain has that many)."""
+
+    plant: StateSpace
+    G: np.ndarray
+    Cm: np.ndarray
+    Q: np.ndarray
+    input_variance_V2: float
+    measurement_variance_V2: float
+    source: str
+    base_states: int
+
+    def balanced(self) -> PlantModel:
+        """The same model in diagonally rescaled states (``scipy.linalg.matrix_balance`` of
+        [[A, B, G], [C, 0, 0], [Cm, 0, 0]], powers of 2): for a model in SI states (metres
+        beside metres per second), whose Riccati equations are otherwise badly conditioned."""
+        p = self.plant
+        n = p.A.shape[0]
+        big = np.zeros((n + 2, n + 2))
+        big[:n, :n], big[:n, n:n + 1], big[:n, n + 1:] = p.A, p.B, self.G
+        big[n:n + 1, :n], big[n + 1:, :n] = p.C, self.Cm
+        _, (s, _) = scipy.linalg.matrix_balance(big, permute=False, separate=True)
+        s = s[:n]
+        Q = self.Q * s[:, None] * s[None, :]
+        return PlantModel(StateSpace(p.A * s[None, :] / s[:, None], p.B / s[:, None],
+                                     p.C * s[None, :], p.dt),
+                          self.G / s[:, None], self.Cm * s[None, :], (Q + Q.T) / 2.0,
+                          self.input_variance_V2, self.measurement_variance_V2, self.source,
+                          self.base_states)
+
+
+def nominal_plant(cfg: Config) -> PlantModel:
+    """The configured design model (``design.model``) with the chain ``[design]`` knows
+    (``augmented_plant``), weighted by ``weights`` on the base model's states only, and the
+    configured noise variances."""
     base, source = design_model(cfg)
     plant, G, Cm, notes = augmented_plant(cfg, base)
     if notes:
         source += ", with " + ", ".join(notes)
     n_p, n0 = plant.A.shape[0], base.A.shape[0]
-    Q0, R = weights(cfg)
+    Q0, _ = weights(cfg)
     Q = np.zeros((n_p, n_p))
     Q[:n0, :n0] = Q0
+    return PlantModel(plant, G, Cm, Q, cfg.noise.input_variance_V2,
+                      cfg.noise.measurement_variance_V2, source, n0)
+
+
+FORCE_RATE_PER_S = 2.0 * math.pi * 1800.0
+"""The force rate of ``force_rate_weight`` is measured per this angular frequency (about the
+arms' in-phase mode), so that its weight is that of a force amplitude at that frequency."""
+
+
+def force_rate_weight(plant: StateSpace, weight: float) -> np.ndarray:
+    """A coordinate-free LQR state weight: ``weight`` x (dF/dt / FORCE_RATE_PER_S)^2 in uN^2,
+    the force rate of the free response over the next sample, dF/dt = C (A - I) x / dt.  It
+    means the same on any model with a force output, whatever its states."""
+    n = plant.A.shape[0]
+    rate = plant.C @ (plant.A - np.eye(n)) / (plant.dt * FORCE_RATE_PER_S * 1e-6)
+    Q = weight * rate.T @ rate
+    return (Q + Q.T) / 2.0
+
+
+def step_delay_s(model: StateSpace, Kc: np.ndarray, Lc: float, seconds: float = 0.02) -> float:
+    """The integral of the absolute error of the noise-free closed-loop unit step, sum of
+    |1 - F/r| dt: a continuous measure of speed and ringing (t95 moves in whole ticks)."""
+    ticks = int(round(seconds / model.dt))
+    _, force, _ = closed_loop_step(model, Kc, Lc, 1.0, ticks)
+    return float(np.sum(np.abs(1.0 - force)) * model.dt)
+
+
+def matched_force_rate_weight(cfg: Config) -> float:
+    """The ``force_rate_weight`` whose LQR is as fast as the configured weights' on the
+    configured design model: equal ``step_delay_s``, found on the well-damped branch (weights
+    above the one with the least ``step_delay_s``; below it the lightly damped modes ring), by
+    bisection in log.  The configured design's speed, expressed as a weight that another
+    plant's model can take: the paper's Q weights eq 17's modal coordinates, which a model of
+    another structure does not have.  ValueError when no weight on that branch is that slow
+    (a design model without delay: the heavy-weight limit is a finite-time response)."""
+    pm = nominal_plant(cfg)
+    _, R = weights(cfg)
+    p = pm.plant
+
+    def delay(log_w: float | None) -> float:
+        Q = pm.Q if log_w is None else force_rate_weight(p, 10.0**log_w)
+        Kc = np.asarray(control.dlqr(p.A, p.B, Q, R)[0]).reshape(1, -1)
+        return step_delay_s(p, Kc, prefilter(p, Kc))
+
+    target = delay(None)
+    grid = np.arange(-6.0, 8.01, 0.5)
+    values = [delay(g) for g in grid]
+    i = int(np.argmin(values))
+    above = [j for j in range(i, len(grid)) if values[j] >= target]
+    if values[i] >= target or not above:
+        raise ValueError("no force-rate weight gives the configured design's speed on its model "
+                         f"(step_delay_s {target * 1e3:.3f} ms; the well-damped branch spans "
+                         f"{values[i] * 1e3:.3f}-{max(values[i:]) * 1e3:.3f} ms)")
+    lo, hi = float(grid[above[0] - 1]), float(grid[above[0]])
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if delay(mid) < target:
+            lo = mid
+        else:
+            hi = mid
+    return 10.0 ** (0.5 * (lo + hi))
+
+
+def design(cfg: Config, reference_N: float = 10e-6) -> Design:
+    """The LQG design from a configuration: the paper's, with an optional transport delay and
+    an optional disturbance observer (``design.offset_free``)."""
+    return design_on(cfg, nominal_plant(cfg), reference_N)
+
+
+def design_on(cfg: Config, pm: PlantModel, reference_N: float = 10e-6) -> Design:
+    """The LQG design of ``cfg``'s ``[design]`` procedure (LQR, prefilter, Kalman gains, the
+    disturbance observer and its stages, noise-adaptive gains) on the plant model ``pm``
+    (``nominal_plant(cfg)``: the configured design; another, e.g. a truth plant's exact
+    linearisation: the same procedure on that model)."""
+    plant, G, Cm, Q, source = pm.plant, pm.G, pm.Cm, pm.Q, pm.source
+    n_p, n0 = plant.A.shape[0], pm.base_states
+    _, R = weights(cfg)
     Kc, _, _ = control.dlqr(plant.A, plant.B, Q, R)
     Kc = np.asarray(Kc).reshape(1, n_p)
     Lc = prefilter(plant, Kc)
@@ -302,8 +419,8 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
 
     # the gains are computed for process_noise_factor x the input noise (a margin for model
     # error); the covariances reported are those of the configured noise
-    noise_var = [cfg.noise.input_variance_V2]
-    gain_var = [cfg.noise.input_variance_V2 * cfg.design.process_noise_factor]
+    noise_var = [pm.input_variance_V2]
+    gain_var = [pm.input_variance_V2 * cfg.design.process_noise_factor]
     model = plant
     offset_free = cfg.design.offset_free == "disturbance_observer"
     if offset_free:
@@ -319,7 +436,7 @@ def design(cfg: Config, reference_N: float = 10e-6) -> Design:
 
     S_n = cfg.sensing.sensitivity_N_per_V
     Cy = Cm / S_n
-    Rv = cfg.noise.measurement_variance_V2
+    Rv = pm.measurement_variance_V2
     Qw = G @ np.diag(noise_var) @ G.T
     QN = np.diag(gain_var)
     M_opt = measurement_update_gain(model, G, Cy, QN, Rv)
@@ -361,7 +478,14 @@ def measurement_update_gain(model: StateSpace, G: np.ndarray, Cy: np.ndarray, QN
                             Rv: float) -> np.ndarray:
     """The steady-state Kalman filter's measurement-update gain M = P- Cy^T (Cy P- Cy^T + Rv)^-1
     (``control.dlqe`` solves the Riccati equation for the prior covariance P-)."""
-    _, P, _ = control.dlqe(model.A, G, Cy, QN, np.array([[Rv]]))
+    try:
+        _, P, _ = control.dlqe(model.A, G, Cy, QN, np.array([[Rv]]))
+    except ValueError:
+        # scipy's generalised-Schur reordering refuses a few well-posed pencils (seen on truth
+        # plants' exact models, delay line and disturbance state, at one stage variance in ~100):
+        # the same solver without its balancing step
+        P = scipy.linalg.solve_discrete_are(model.A.T, Cy.T, G @ QN @ G.T, np.array([[Rv]]),
+                                            balanced=False)
     P = np.asarray(P)
     return P @ Cy.T / float((Cy @ P @ Cy.T)[0, 0] + Rv)
 

@@ -41,8 +41,9 @@ EXPERIMENTS: tuple[Experiment, ...] = (
     Experiment("sweep", "gripperd.studies", "study_sweep",
                "balls of 60-95 um, fixed V_in0 against gain scheduling", plot=False),
     Experiment("montecarlo", "gripperd.montecarlo", "study_montecarlo",
-               "N truth plants from the stated ranges: paper, offset-free and default design",
-               options=("n",)),
+               "N truth plants from the stated ranges: paper, offset-free and default design "
+               "(--oracle: and the LQG on each draw's exact plant)",
+               options=("n", "oracle")),
     Experiment("calibrate", "gripperd.calibration_sim", "simulate_calibrate",
                "S_n against the interferometer on a truth plant whose sensitivity is off: true "
                "and calibrated S_n, the 10 uN grip before and after", plot=False),

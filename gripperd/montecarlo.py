@@ -21,6 +21,16 @@ interferometer's by k_b/6.48; no bench can see that either, and it is listed wit
 ``unsafe`` counts the runs (per design) that went unstable (non-finite control, a run that never
 reaches GRIP or IDLE), faulted (any FAULT), or hit a limit (the voltage clamped to [0, V_max] or
 slew-limited); each kind is also counted on its own.
+
+**The oracle** (``oracle=True``, `--oracle`): a fourth design per draw, the LQG computed on that
+draw's exact linearised truth plant (``oracle_plant``: drivers/truth.py's tick map at the held
+grip, with its sensor filter, amplifier bandwidth, transport delay and white-noise variances),
+through the configuration's own procedure (``design.design_on``: disturbance observer, staged
+gains).  Its LQR weight is ``design.force_rate_weight``, matched once to the configured design's
+speed (``design.matched_force_rate_weight``): the paper's Q weights eq 17's modal coordinates,
+which the truth plant (one in-phase mode, a ball mode) does not have.  It runs the same grip on
+the same plant with the same noise; each miss of the default is ``unreachable`` when the oracle
+misses that bound too, ``reachable`` otherwise (``bounds.classify_misses``).
 """
 
 from __future__ import annotations
@@ -29,15 +39,32 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from gripperd.bounds import SPEC_BOUNDS, misses, pass_counts
+from gripperd.bounds import (
+    SPEC_BOUNDS,
+    classify_misses,
+    misses,
+    pass_counts,
+    reachability_counts,
+)
 from gripperd.config import CONFIG_DIR, Config, load_config
-from gripperd.design import Design, design
+from gripperd.design import (
+    Design,
+    PlantModel,
+    design,
+    design_on,
+    force_rate_weight,
+    matched_force_rate_weight,
+)
 from gripperd.grip_summary import step_summary
 from gripperd.harness import ScenarioResult
+from gripperd.physics import StateSpace
+
+if TYPE_CHECKING:
+    from gripperd.drivers.truth import TruthLinearisation
 
 PARAMETERS = ("actuation_mode_Hz", "sensing_mode_Hz", "actuation_damping_ratio",
               "sensing_damping_ratio", "gain_factor", "ball_stiffness_factor",
@@ -93,6 +120,51 @@ def design_configs(cfg: Config) -> dict[str, Config]:
                                        "settle_s": paper_file.loop.settle_s,
                                        "tare_s": paper_file.loop.tare_s})})
     return {"paper": paper, "offset_free": offset_free(paper), "default": cfg}
+
+
+def oracle_config(cfg: Config) -> Config:
+    """The configuration the oracle runs with: ``cfg`` with one set of Kalman gains, for the
+    plant's own white variances: no margin for model error (``process_noise_factor`` 1: the
+    oracle's model is exact), ``noise_adaptive`` off (with the paper's noise TARE selects the
+    nominal gains anyway, and 15 sets of gain stages per draw would cost ~1.7 s)."""
+    return cfg.model_copy(update={"design": cfg.design.model_copy(
+        update={"noise_adaptive": False, "process_noise_factor": 1.0})})
+
+
+def oracle_plant(cfg: Config, rate_weight: float) -> tuple[PlantModel, TruthLinearisation]:
+    """The exact linearised truth plant of ``cfg``'s simulated rig at the held 10 uN grip, as a
+    design model: the input referred to the configured input map at the grip voltage (du/dV
+    there), the force as the sensor's calibration reads it, the white noises' variances, and
+    the LQR weight ``force_rate_weight(rate_weight)`` (states rescaled for the Riccati
+    equations: ``PlantModel.balanced``); and the linearisation itself."""
+    from gripperd.actuation import InputMap
+    from gripperd.drivers.truth import TruthRig
+    from gripperd.scenarios import GRIP_FORCE_N
+
+    lin = TruthRig(cfg, seed=0).linearisation(GRIP_FORCE_N)
+    slope = InputMap(cfg).slope(lin.grip_voltage_V)
+    n = lin.A.shape[0]
+    plant = StateSpace(lin.A, lin.B / slope, lin.C, lin.dt)
+    modes = ", ".join(f"{f:.0f} Hz (zeta {z:.4f})" for f, z in lin.modes())
+    pm = PlantModel(plant, lin.G, lin.Cm * cfg.sensing.sensitivity_N_per_V, np.zeros((n, n)),
+                    lin.input_noise_variance_V2, lin.measurement_noise_variance_V2,
+                    f"the draw's exact truth plant at the grip ({lin.grip_voltage_V:.2f} V; "
+                    f"sampled modes {modes}), with its chain", n).balanced()
+    return PlantModel(pm.plant, pm.G, pm.Cm, force_rate_weight(pm.plant, rate_weight),
+                      pm.input_variance_V2, pm.measurement_variance_V2, pm.source,
+                      pm.base_states), lin
+
+
+def oracle_design(cfg: Config, rate_weight: float) -> tuple[Design, dict[str, float]]:
+    """The oracle's design for the draw ``cfg`` (``oracle_config`` of it): ``design_on`` the
+    exact plant (``oracle_plant``); and the draw's floors that need no grip: the voltage
+    excursion the 10 uN grip needs at rest (``static_dV_V``) and the exact plant's Kalman
+    error std (``kalman_std_N``, the white noises only: no causal linear estimator does
+    better)."""
+    pm, lin = oracle_plant(cfg, rate_weight)
+    d = design_on(oracle_config(cfg), pm)
+    return d, {"static_dV_V": lin.grip_voltage_V - lin.operating_voltage_V,
+               "kalman_std_N": d.estimate_error_std_N}
 
 
 def run_grip(cfg: Config, d: Design, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
@@ -158,9 +230,42 @@ def _worst(values: list[float], kind: str) -> float:
     return max(v, key=abs)
 
 
+def _run_row(c: Config, d: Design, params: dict[str, float], i: int, nseed: int
+             ) -> tuple[dict[str, Any], int]:
+    """One grip of one design on one draw, judged: (row, ticks)."""
+    data, safety = run_grip(c, d, nseed)
+    row: dict[str, Any] = {"draw": i, "noise_seed": nseed, **safety}
+    try:
+        cal, raw = _summaries(c, d, data, params["sensitivity_error"])
+        row["calibrated"] = {b.figure: cal[b.figure] for b in SPEC_BOUNDS}
+        row["raw"] = {b.figure: raw[b.figure] for b in SPEC_BOUNDS}
+    except RuntimeError as exc:  # no GRIP phase
+        row["calibrated"] = row["raw"] = {"failed": str(exc)}
+    if safety["unstable"] or safety["fault"]:
+        row["calibrated"] = {**row["calibrated"], "failed": safety["fault"] or "unstable"}
+        row["raw"] = {**row["raw"], "failed": safety["fault"] or "unstable"}
+    row["misses"] = misses(row["calibrated"])
+    return row, len(data)
+
+
+def compare_with_oracle(cfg: Config, params: dict[str, float], noise_seed: int,
+                        d: Design | None = None) -> dict[str, Any]:
+    """One draw (``params``, as ``draw_parameters`` gives) gripped by ``cfg``'s design (``d``:
+    precomputed) and by the oracle, same noise: their rows and the default's misses classified
+    (``bounds.classify_misses``)."""
+    d = design(cfg) if d is None else d
+    default, _ = _run_row(with_draw(cfg, params), d, params, 0, noise_seed)
+    od, floors = oracle_design(with_draw(cfg, params), matched_force_rate_weight(cfg))
+    oracle, _ = _run_row(with_draw(oracle_config(cfg), params), od, params, 0, noise_seed)
+    classes = classify_misses([default["calibrated"]], [oracle["calibrated"]])[0]
+    return {"default": default, "oracle": oracle, "classes": classes, "oracle_design": od,
+            "floors": floors}
+
+
 def study_montecarlo(cfg: Config, seed: int | None, plot: Path | None,
-                     n: int = 200) -> ScenarioResult:
-    """N truth plants, three designs, the acceptance table's pass fractions and worst cases."""
+                     n: int = 200, oracle: bool = False) -> ScenarioResult:
+    """N truth plants, three designs (four with the ``oracle``), the acceptance table's pass
+    fractions and worst cases; with the oracle, each of the default's misses classified."""
     seed = cfg.sim.seed if seed is None else seed
     if n < 1:
         raise ValueError("montecarlo needs n >= 1")
@@ -170,39 +275,69 @@ def study_montecarlo(cfg: Config, seed: int | None, plot: Path | None,
     cfgs = design_configs(cfg)
     t0 = time.perf_counter()
     designs = {name: design(c) for name, c in cfgs.items()}
-    rows: dict[str, list[dict[str, Any]]] = {name: [] for name in cfgs}
+    names = [*cfgs, "oracle"] if oracle else list(cfgs)
+    rows: dict[str, list[dict[str, Any]]] = {name: [] for name in names}
+    seconds = {name: 0.0 for name in names}
+    rate_weight = matched_force_rate_weight(cfg) if oracle else math.nan
+    oracle_cfg = oracle_config(cfg)
     ticks = 0
     for i, (params, nseed) in enumerate(zip(draws, noise_seeds, strict=True)):
-        for name, base in cfgs.items():
-            c = with_draw(base, params)
-            data, safety = run_grip(c, designs[name], nseed)
-            ticks += len(data)
-            row: dict[str, Any] = {"draw": i, "noise_seed": nseed, **safety}
-            try:
-                cal, raw = _summaries(c, designs[name], data, params["sensitivity_error"])
-                row["calibrated"] = {b.figure: cal[b.figure] for b in SPEC_BOUNDS}
-                row["raw"] = {b.figure: raw[b.figure] for b in SPEC_BOUNDS}
-            except RuntimeError as exc:  # no GRIP phase
-                row["calibrated"] = row["raw"] = {"failed": str(exc)}
-            if safety["unstable"] or safety["fault"]:
-                row["calibrated"] = {**row["calibrated"], "failed": safety["fault"] or "unstable"}
-                row["raw"] = {**row["raw"], "failed": safety["fault"] or "unstable"}
-            row["misses"] = misses(row["calibrated"])
+        for name in names:
+            t1 = time.perf_counter()
+            floors: dict[str, float] = {}
+            if name == "oracle":
+                c = with_draw(oracle_cfg, params)
+                d, floors = oracle_design(with_draw(cfg, params), rate_weight)
+            else:
+                c, d = with_draw(cfgs[name], params), designs[name]
+            row, k = _run_row(c, d, params, i, nseed)
+            if name == "oracle":
+                row["floors"] = floors
+                row["design"] = {"source": d.model_source, "closed_loop": d.closed_loop.as_dict()}
+            ticks += k
             rows[name].append(row)
+            seconds[name] += time.perf_counter() - t1
         if (i + 1) % 10 == 0 or i + 1 == n:
             el = time.perf_counter() - t0
             print(f"montecarlo: {i + 1}/{n} draws, {el:.0f} s", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - t0
     summary: dict[str, Any] = {"n": n, "seed": seed, "elapsed_s": elapsed, "ticks": ticks,
+                               "elapsed_by_design_s": seconds,
                                "draws": [{"draw": i, **p} for i, p in enumerate(draws)],
                                "designs": {}}
     for name, rs in rows.items():
         summary["designs"][name] = _design_summary(rs, draws)
+    if oracle:
+        summary["oracle_rate_weight"] = rate_weight
+        summary["reachability"] = _reachability(rows["default"], rows["oracle"],
+                                                summary["designs"])
     text = format_montecarlo(summary)
     if plot is not None:
         _plot(rows, plot)
         text += f"\n  plot           {plot}"
     return ScenarioResult(summary, text, samples=np.zeros(0))
+
+
+def _reachability(default: list[dict[str, Any]], oracle: list[dict[str, Any]],
+                  designs: dict[str, Any]) -> dict[str, Any]:
+    """The default's misses classified against the oracle's runs of the same draws; the
+    classes are written into the default's failing rows too."""
+    classes = classify_misses([r["calibrated"] for r in default],
+                              [r["calibrated"] for r in oracle])
+    for f in designs["default"]["failing"]:
+        f["reachability"] = classes[f["draw"]]
+        f["oracle_figures"] = oracle[f["draw"]]["calibrated"]
+        f["floors"] = oracle[f["draw"]]["floors"]
+    counts = reachability_counts(classes)
+    counts["classes"] = [{"draw": i, **c} for i, c in enumerate(classes) if c]
+    dv = [r["floors"]["static_dV_V"] for r in oracle]
+    std = [r["floors"]["kalman_std_N"] for r in oracle]
+    limit = {b.figure: b for b in SPEC_BOUNDS}["v_dev_peak_V"].limit
+    counts["floors"] = {"static_dV_max_V": max(dv),
+                        "static_dV_above_bound": [i for i, v in enumerate(dv) if v > limit],
+                        "kalman_std_min_N": min(std), "kalman_std_max_N": max(std),
+                        "static_dV_V": dv, "kalman_std_N": std}
+    return counts
 
 
 def _design_summary(rs: list[dict[str, Any]], draws: list[dict[str, float]]) -> dict[str, Any]:
@@ -234,6 +369,7 @@ def _design_summary(rs: list[dict[str, Any]], draws: list[dict[str, float]]) -> 
         "faulted": faulted,
         "limit_hits": limit,
         "failing": failing,
+        "figures": [r["calibrated"] for r in rs],
     }
 
 
@@ -266,6 +402,9 @@ def format_montecarlo(s: dict[str, Any]) -> str:
         f"{s['designs'][nm]['unsafe']:>9} ({s['designs'][nm]['unstable']}/"
         f"{s['designs'][nm]['faulted']}/{s['designs'][nm]['limit_hits']}){'':>10}"
         for nm in names))
+    reach = s.get("reachability")
+    if reach is not None:
+        lines += _format_reachability(reach, n)
     for nm in names:
         fails = s["designs"][nm]["failing"]
         if not fails:
@@ -273,17 +412,45 @@ def format_montecarlo(s: dict[str, Any]) -> str:
         lines.append(f"  {nm}: {len(fails)} draws miss a bound; the first ones:")
         for f in fails[:8]:
             p = f["parameters"]
+            cls = f.get("reachability", {})
+            missed = ", ".join(m + (f" ({cls[m]})" if m in cls else "") for m in f["misses"])
             lines.append(
-                f"    #{f['draw']:<4} {', '.join(f['misses'])}: "
+                f"    #{f['draw']:<4} {missed}: "
                 f"f_a {p['actuation_mode_Hz']:.0f} Hz,"
                 f" f_b {p['sensing_mode_Hz']:.0f} Hz, zeta {p['actuation_damping_ratio']:.4f}/"
                 f"{p['sensing_damping_ratio']:.4f}, gain {p['gain_factor']:.3f},"
                 f" k0 x{p['ball_stiffness_factor']:.2f}, e {p['sensitivity_error'] * 100:+.1f} %,"
                 f" drift {p['sensor_offset_drift_N_per_s'] * 1e9:+.0f} nN/s,"
                 f" touch {p['contact_voltage_V']:.2f} V")
+    by = s.get("elapsed_by_design_s", {})
     lines.append(f"  {n} draws x {len(names)} designs in {s['elapsed_s']:.0f} s"
-                 f" ({s['ticks']} ticks)")
+                 f" ({s['ticks']} ticks; " + ", ".join(f"{k} {v:.0f} s" for k, v in by.items())
+                 + ")")
     return "\n".join(lines)
+
+
+def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
+    """The default's misses against the oracle (counts of ``bounds.reachability_counts``)."""
+    lines = ["  the default's misses against the oracle (the LQG on each draw's exact plant, same"
+             " grip and noise): unreachable = the oracle misses that bound too",
+             f"  {'bound':<28}{'missed':>8}{'unreachable':>13}{'reachable':>11}"
+             f"{'unmeasured':>12}"]
+    for b in SPEC_BOUNDS:
+        c = r["per_bound"][b.figure]
+        lines.append(f"  {b.label + ' ' + b.text().replace('bound ', ''):<28}{c['missed']:>8}"
+                     f"{c['unreachable']:>13}{c['reachable']:>11}{c['unmeasured']:>12}")
+    lines.append(f"  draws missing a bound: {r['missed_any']}; every miss unreachable: "
+                 f"{r['only_unreachable']}; a reachable miss: {r['some_reachable']}")
+    lines.append(f"  all bounds met or out of reach: {r['pass_or_unreachable']}/{n} "
+                 f"({100.0 * r['pass_or_unreachable'] / n:.1f} %)")
+    f = r["floors"]
+    above = f["static_dV_above_bound"]
+    lines.append(f"  floors without a grip (linearised truth): |dV| at rest for 10 uN up to "
+                 f"{f['static_dV_max_V']:.2f} V, above 10 V on {len(above)} draws"
+                 + (f" ({', '.join(f'#{i}' for i in above)})" if above else "")
+                 + f"; exact Kalman error std {f['kalman_std_min_N'] * 1e6:.4f}-"
+                 f"{f['kalman_std_max_N'] * 1e6:.4f} uN")
+    return lines
 
 
 def _plot(rows: dict[str, list[dict[str, Any]]], out: Path) -> None:
