@@ -4,7 +4,8 @@
 before the deadline, then spins.  A tick that starts more than one period late is counted as
 missed and skipped: the clock jumps to the latest deadline already due instead of running the
 missed ticks back to back (no burst).  An optional ``on_tick(n)`` advances whatever must follow
-real time (the simulated plant, ``n`` samples per wait, n > 1 after a skip).
+real time (the simulated plant, ``n`` samples per wait, n > 1 after a skip).  ``next_deadline_ns``
+is the slack the daemon fits its work between ticks into.
 """
 
 from __future__ import annotations
@@ -190,3 +191,8 @@ class HostClock:
 
     def lateness_s(self) -> float:
         return self._lateness_ns * 1e-9
+
+    def next_deadline_ns(self) -> int:
+        """The deadline of the next tick (monotonic ns): work between two ticks that ends before
+        it delays nothing.  Before the first ``wait``, tick 0's."""
+        return self.t0_ns + (self.k + 1) * self.period_ns

@@ -311,6 +311,16 @@ class RtParams(_Frozen):
     cpu: Annotated[int, Field(ge=0)] | None = None
     lock_memory: bool = True
     dma_latency: bool = True
+    # libzmq's I/O threads (requests, replies, telemetry): SCHED_FIFO at this priority, below
+    # the loop's, on the CPUs other than rt.cpu; None: the normal policy (gripperd/rt.py)
+    io_priority: Annotated[int, Field(ge=1, le=89)] | None = 10
+
+    @model_validator(mode="after")
+    def _io_below_loop(self) -> RtParams:
+        if self.io_priority is not None and self.io_priority >= self.priority:
+            raise ValueError(f"rt.io_priority ({self.io_priority}) must be below rt.priority "
+                             f"({self.priority}): the loop preempts libzmq's threads")
+        return self
 
 
 class ApiParams(_Frozen):

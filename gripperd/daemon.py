@@ -5,7 +5,17 @@ One Python thread does everything (docs/architecture.md, "One thread"): the loop
 the ROUTER socket without blocking (``Poller.poll(0)``) and serves requests until
 ``api.command_budget_s`` of the loop's time is spent (at most ``max_commands_per_poll``; the rest
 wait in the socket's queue for the next chunk, in order), publishes the status topic when due
-and renders the supervisor's events as log lines.  What a client can cost is bounded
+and renders the supervisor's events and its own log lines (queued, never written from a
+command handler).
+
+The work between two chunks is a list of steps (``Step``: commands, status topic, log lines,
+link and abuse checks, subscriber count, quantile refresh), each timed into its own histogram
+(``stats.housekeeping_steps``).  On the host clock a step runs only when the longest of its
+recent costs fits before the next tick's deadline (``HostClock.next_deadline_ns`` less
+``SLACK_GUARD_NS``); one that does not fit waits for the next boundary, and runs anyway once it
+has waited ``max_wait`` boundaries (``forced``), so every step keeps its rate.  The work then
+ends inside the tick's slack and the clock spins the rest: a boundary delays no tick.  (Without
+a host clock, every step runs at every boundary it is due.)  What a client can cost is bounded
 (docs/protocol.md, "Limits"): a message above ``api.max_message_bytes`` is dropped by libzmq
 before Python sees it (``ZMQ_MAXMSGSIZE``), nesting is refused before the JSON parser, each
 client (ROUTER identity) has a token-bucket rate (``rate_limited`` beyond it), status and stats
@@ -29,8 +39,11 @@ import contextlib
 import datetime as dt
 import json
 import os
+import re
 import signal
+import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,10 +51,9 @@ from urllib.parse import urlsplit
 
 import numpy as np
 import zmq
-from zmq.utils.monitor import recv_monitor_message
 
 from gripperd import __version__, log
-from gripperd.clocks import Histogram, HostClock
+from gripperd.clocks import QUANTILES, Histogram, HostClock
 from gripperd.commands import BY_NAME
 from gripperd.config import Config, ConfigError, sensor_warnings
 from gripperd.drivers.bench import build_rig
@@ -70,7 +82,7 @@ from gripperd.messages import (
     request_id_of,
 )
 from gripperd.report import design_report
-from gripperd.rt import Hardening, freeze_gc, harden
+from gripperd.rt import Hardening, freeze_gc, harden, io_threads
 from gripperd.safety import Fault
 from gripperd.sdnotify import Notifier
 from gripperd.security import KeyError_, LoopAuthenticator, load_secret, make_curve_server
@@ -82,6 +94,23 @@ REFRESH_BINS = 128
 """Histogram bins scanned per chunk boundary for the cached quantiles (~6 us)."""
 CONSTANT_REPLIES = ("describe", "version", "limits")
 """Queries whose payload never changes while the daemon runs: encoded once."""
+SLACK_GUARD_NS = 3_000
+"""Housekeeping plans to end this long before the next tick's deadline (the clock's own call,
+the estimates' error)."""
+STEP_HISTORY = 8
+"""A step's estimate: the second longest of its last STEP_HISTORY costs (one preemption in a
+step does not lock it out of the slack for long)."""
+STATUS_MAX_AGE_S = 1e-3
+"""A status reply carries the status JSON built at a chunk boundary at most this long ago (of
+loop time); any other command (or a refusal) makes the next reply build it afresh."""
+_STATUS_REQUEST = re.compile(rb'\{"v": 1, "id": (0|-?[1-9][0-9]{0,17}), "cmd": "status"\}')
+"""The status request exactly as the clients write it (gripperd.client, json.dumps): served
+without the validator (a test holds the replies equal to the validated path's)."""
+UNLIMITED_NS = 1 << 62
+"""The end of the slack without a host clock: every due step runs."""
+LOG_QUEUE = 512
+"""Log lines the daemon queues for rendering between ticks; beyond, they are counted as
+suppressed."""
 STALL_ALARM_S = 0.01
 """The device clock waiting this long for a sample raises the DAQ_STALLED alarm."""
 LINK_WINDOW_S = 1.0
@@ -100,6 +129,27 @@ def _json(obj: dict[str, Any]) -> bytes:
         return json.dumps(obj, allow_nan=False).encode()
     except ValueError:
         return json.dumps(_clean(obj)).encode()
+
+
+_MONITOR_EVENT = struct.Struct("=H")
+_BOOL = ("false", "true")
+_STATE_NAMES = tuple(st.name for st in sorted(State))
+_P50, _P99 = QUANTILES.index(0.5), QUANTILES.index(0.99)
+_STATUS_HEAD = (
+    '{"state": "%s", "fault": "%s", "tared": %s, "tare_noise_N": %s, '
+    '"estimator_noise_factor": %r, "tick": %d, "t_s": %r, "reference_N": %r, "target_N": %r, '
+    '"force_meas_N": %s, "force_est_N": %s, "voltage_V": %r, "amplifier_enabled": %s, '
+    '"loop": {"rate_Hz": %r, "clock": "%s", "ticks": %d, "late_ticks": %d, '
+    '"missed_deadlines": %d, "consecutive_late": %d, "lateness_p99_s": %s, '
+    '"lateness_max_s": %s, "compute_p50_s": %s, "compute_p99_s": %s, "compute_max_s": %r, '
+    '"stalled_s": %r, "degraded": %s}, "alarms": %s, "warnings": ')
+"""The status object's JSON up to its constant parts (``Daemon._status_json``): the keys and
+their order of ``Daemon.status``."""
+
+
+def _jnum(x: float) -> str:
+    """A figure that may be NaN as the status JSON writes it (null when not finite)."""
+    return repr(x) if x - x == 0.0 else "null"
 
 
 def _endpoint_path(endpoint: str) -> Path | None:
@@ -131,6 +181,46 @@ class Counters:
     telemetry_subscribers: int = 0  # connected now (the PUB socket's monitor events)
     status_sent: int = 0
     log_lines_suppressed: int = 0
+    # chunk boundaries whose work ended after the next tick's deadline (that tick was delayed)
+    housekeeping_overruns: int = 0
+
+
+class Step:
+    """One piece of the work between two chunks of ticks: the histogram of its cost when it ran
+    and the estimate the scheduler fits into the slack (``est_ns``: the second longest of its
+    last ``STEP_HISTORY`` costs).  ``deferred``: boundaries it waited for lack of slack;
+    ``forced``: runs without the slack, after ``max_wait`` boundaries of waiting."""
+
+    __slots__ = ("name", "cost", "recent", "_i", "est_ns", "max_wait", "waiting", "deferred",
+                 "forced")
+
+    def __init__(self, name: str, max_wait: int, est_ns: int = 10_000):
+        self.name = name
+        self.cost = Histogram(bin_ns=250, bins=4000)
+        self.recent = [est_ns] * STEP_HISTORY
+        self._i = 0
+        self.est_ns = est_ns
+        self.max_wait = max_wait
+        self.waiting = 0
+        self.deferred = 0
+        self.forced = 0
+
+    def record(self, ns: int) -> None:
+        self.cost.add(ns)
+        r = self.recent
+        if self.cost.n == 1:  # the first cost seen replaces the initial guess
+            r[:] = [ns] * STEP_HISTORY
+        r[self._i] = ns
+        self._i = (self._i + 1) % STEP_HISTORY
+        self.est_ns = sorted(r)[-2]
+
+    def summary(self) -> dict[str, float | int]:
+        return self.cost.cached_summary() | {"deferred": self.deferred, "forced": self.forced,
+                                             "estimate_s": self.est_ns * 1e-9}
+
+    def reset(self) -> None:
+        self.cost.reset()
+        self.deferred = self.forced = 0
 
 
 class ClientLimits:
@@ -198,6 +288,17 @@ class Daemon:
         self.sup: Supervisor = self.engine.sup
         self.compute = Histogram(bin_ns=250, bins=4000)
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
+        # the time source of the slack (the host clock's: a test's simulated time)
+        self._now = clock._now if clock is not None else time.monotonic_ns
+        self._boundary = 0  # chunk boundaries so far (the status reply's cache key)
+        self._status_cache: tuple[int, bytes] | None = None  # (boundary, status JSON)
+        self._held: list[bytes] | None = None  # a request received that did not fit the slack
+        self._log_queue: deque[tuple[str, str, dict[str, Any]]] = deque()
+        self.steps: dict[str, Step] = {s.name: s for s in (
+            Step("commands", max_wait=3), Step("status", max_wait=1 << 30),
+            Step("status_topic", max_wait=20),
+            Step("log", max_wait=20), Step("checks", max_wait=200),
+            Step("subscribers", max_wait=200), Step("quantiles", max_wait=2000))}
         self.started_at = dt.datetime.now(dt.UTC).isoformat()
         self.warnings = sensor_warnings(cfg)  # placeholder/uncalibrated sensor values
         # the design model in use (load_model, revert_model: gripperd/livemodel.py)
@@ -213,6 +314,7 @@ class Daemon:
         self._hists: list[Histogram] = [self.compute, self.housekeeping]
         if clock is not None:
             self._hists.append(clock.lateness)
+        self._hists += [st.cost for st in self.steps.values()]
         self._refresh_i = 0
         self.stalled_s = 0.0  # how long the device clock has been waiting for a sample
         self._link_prev: tuple[float, int, int] | None = None  # (t, ticks, lost samples)
@@ -221,6 +323,13 @@ class Daemon:
         self.hardening = Hardening()
         self._hardening_json: bytes | None = None
         self._hardening_src: dict[str, str] = {}
+        self._status_tail: bytes | None = None  # version and hardening, encoded once
+        self._tail_src: tuple[str, dict[str, str]] | None = None
+        self._warnings_src: list[str] | None = None
+        self._warnings_json = "[]"
+        self._clock_name = "host" if clock is not None else cfg.loop.clock
+        self._status_max_age = int(STATUS_MAX_AGE_S * cfg.loop.rate_Hz
+                                   / cfg.api.poll_every_ticks)  # in chunk boundaries
         self.cmd_endpoint = cfg.api.command_endpoint or default_command_endpoint()
         self.tlm_endpoint = cfg.api.telemetry_endpoint or default_telemetry_endpoint()
         api = cfg.api
@@ -230,6 +339,9 @@ class Daemon:
         for ep in (self.cmd_endpoint, self.tlm_endpoint):
             check_endpoint(ep, curve)
         self.ctx = zmq.Context()
+        # libzmq's I/O threads start with the first socket: their policy and CPUs are set now
+        self._io_threads = (io_threads(self.ctx, cfg.rt.io_priority, cfg.rt.cpu)
+                            if cfg.rt.enabled else "skipped: rt.enabled = false")
         self.auth: LoopAuthenticator | None = None
         self.router = self.ctx.socket(zmq.ROUTER)
         self.pub = self.ctx.socket(zmq.PUB)
@@ -259,6 +371,7 @@ class Daemon:
                                                         | zmq.EVENT_DISCONNECTED)
         self.poller = zmq.Poller()
         self.poller.register(self.router, zmq.POLLIN)
+        self.poller.register(self._pub_monitor, zmq.POLLIN)
         if self.auth is not None:
             self.poller.register(self.auth.zap_socket, zmq.POLLIN)
 
@@ -318,34 +431,89 @@ class Daemon:
         except zmq.Again:
             self.counters.telemetry_dropped += 1
 
-    def _poll_commands(self) -> None:
-        """Serve requests until the budget of this chunk boundary is spent; the rest stay
-        queued (ROUTER fair-queues its clients, each client's requests stay in order)."""
+    def _poll(self) -> tuple[bool, bool]:
+        """One ``Poller.poll(0)``; CURVE handshakes are served here.  Returns (requests are
+        waiting, the telemetry socket's monitor has connection events)."""
         ready = self.poller.poll(0)
-        if not ready:
-            return
+        commands, monitor = self._held is not None, False
         auth = self.auth
-        if auth is not None and any(sock is auth.zap_socket for sock, _ in ready):
-            auth.handle_ready()
-            while auth.denials:
-                reason = auth.denials.pop()
-                if self._log_ok("curve_denied"):
-                    self.log.warning("CURVE handshake refused", reason=reason)
-        now = time.monotonic_ns
+        for sock, _ in ready:
+            if sock is self.router:
+                commands = True
+            elif sock is self._pub_monitor:
+                monitor = True
+            elif auth is not None and sock is auth.zap_socket:
+                auth.handle_ready()
+                while auth.denials:
+                    reason = auth.denials.pop()
+                    if self._log_ok("curve_denied"):
+                        self._log_later("warning", "CURVE handshake refused", reason=reason)
+        return commands, monitor
+
+    def _poll_commands(self, end_ns: int = UNLIMITED_NS) -> None:
+        """Poll, then serve what is waiting (``_serve_commands``)."""
+        if self._poll()[0]:
+            self._serve_commands(end_ns)
+
+    def _serve_commands(self, end_ns: int = UNLIMITED_NS) -> None:
+        """Serve requests until the budget of this chunk boundary is spent, or until the next
+        would not fit before ``end_ns`` (the slack); the rest stay queued (ROUTER fair-queues
+        its clients, each client's requests stay in order; a request received that did not fit
+        is held and served first at the next boundary)."""
+        step = self.steps["commands"]
+        now = self._now
         t_end = now() + self._budget_ns
         router = self.router
         for _ in range(self.cfg.api.max_commands_per_poll):
-            try:
-                frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
-            except zmq.Again:
-                return
+            frames = self._held
+            if frames is None:
+                try:
+                    frames = router.recv_multipart(zmq.NOBLOCK, copy=True)
+                except zmq.Again:
+                    return
+            if not self._fits(step, end_ns):
+                self._held = frames
+                break
+            self._held = None
+            t = now()
             reply = self._handle(frames[-1], frames[0])
             with contextlib.suppress(zmq.ZMQError):
-                router.send_multipart([*frames[:-1], reply], zmq.NOBLOCK)
-            if now() >= t_end:
+                for f in frames[:-1]:  # the envelope (identity, REQ's empty frame)
+                    router.send(f, zmq.SNDMORE | zmq.NOBLOCK)
+                router.send(reply, zmq.NOBLOCK)
+            t1 = now()
+            step.record(t1 - t)
+            if t1 >= t_end:
                 break
-        if router.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+        if self._held is not None or router.getsockopt(zmq.EVENTS) & zmq.POLLIN:
             self.counters.deferred += 1
+
+    def _slack_end(self) -> int:
+        """When the work between two chunks must be done: the next tick's deadline less
+        ``SLACK_GUARD_NS`` on the host clock; without one, no limit."""
+        clock = self.clock
+        return clock.next_deadline_ns() - SLACK_GUARD_NS if clock is not None else UNLIMITED_NS
+
+    def _fits(self, step: Step, end_ns: int, must: bool = False) -> bool:
+        """Whether ``step`` runs now: its estimate fits before ``end_ns``, or it has waited
+        ``max_wait`` boundaries already or ``must`` run (then it runs anyway: ``forced``)."""
+        if self._now() + step.est_ns <= end_ns:
+            step.waiting = 0
+            return True
+        if must or step.waiting >= step.max_wait:
+            step.waiting = 0
+            step.forced += 1
+            return True
+        step.waiting += 1
+        step.deferred += 1
+        return False
+
+    def _log_later(self, level: str, event: str, **kw: Any) -> None:
+        """Queue a log line: it is rendered between ticks, in the slack (``_render_log``)."""
+        if len(self._log_queue) >= LOG_QUEUE:
+            self.counters.log_lines_suppressed += 1
+            return
+        self._log_queue.append((level, event, kw))
 
     def _log_ok(self, kind: str) -> bool:
         if self.log_throttle.allow(kind, time.monotonic()):
@@ -357,17 +525,22 @@ class Daemon:
         self.counters.commands += 1
         if not self.limits.allow(ident, time.monotonic()):
             self.counters.rate_limited += 1
+            self._status_cache = None  # the COMMAND_ABUSE alarm may have changed
             return reply_error(request_id_of(raw), "rate_limited",
                                f"more than {self.cfg.api.client_rate_Hz:g} requests/s from "
                                f"this client (burst {self.cfg.api.client_burst}): slow down")
+        m = _STATUS_REQUEST.fullmatch(raw)
+        if m is not None:  # the most frequent request, in its usual form
+            return b'{"v": 1, "id": ' + m[1] + b', "ok": true, ' + self._status_body()[1:]
         try:
             req = parse_request(raw)
         except ProtocolError as exc:
             self.counters.bad_requests += 1
             return reply_error(exc.request_id, exc.code, str(exc))
         name = req.cmd
-        if name == "status":  # the most frequent request: its JSON built like the topic's
-            return reply_prefix(req.id) + self._status_json(self.status())[1:]
+        if name == "status":
+            return reply_prefix(req.id) + self._status_body()[1:]
+        self._status_cache = None  # any other command may change what status says
         body = self._constant.get(name)
         if body is not None:
             return reply_prefix(req.id) + body[1:]
@@ -377,7 +550,8 @@ class Daemon:
         except CommandError as exc:
             self.counters.refused += 1
             if self._log_ok("refused"):
-                self.log.warning("command refused", cmd=name, code=exc.code, message=str(exc))
+                self._log_later("warning", "command refused", cmd=name, code=exc.code,
+                                message=str(exc))
             return reply_error(req.id, exc.code, str(exc))
         if payload is not None:
             if name in CONSTANT_REPLIES:
@@ -385,7 +559,7 @@ class Daemon:
                 return reply_prefix(req.id) + body[1:]
             return reply_ok(req.id, **payload)
         if self._log_ok("command"):
-            self.log.info("command", cmd=name, id=req.id, **{
+            self._log_later("info", "command", cmd=name, id=req.id, **{
                 k: v for k, v in req.model_dump().items() if k not in ("v", "id", "cmd")})
         return reply_ok(req.id, state=State(self.sup.state).name)
 
@@ -418,7 +592,7 @@ class Daemon:
         self._next_log_summary = t + 1.0
         gone = self.log_throttle.take_suppressed()
         if gone:
-            self.log.warning("log lines suppressed (rate limit)", **gone)
+            self._log_later("warning", "log lines suppressed (rate limit)", **gone)
 
     # ------------------------------------------------------------------ reports
     def describe(self) -> dict[str, Any]:
@@ -532,20 +706,78 @@ class Daemon:
             "loop": self.loop_health(),
             # the bench DAQ's link: CRC errors, resyncs, lost samples, delay (device clock)
             "daq": self.rig.link_stats(),
+            # each step of the work between chunks: its cost when it ran, the boundaries it
+            # waited for the slack, the runs it was forced into
+            "housekeeping_steps": {name: st.summary() for name, st in self.steps.items()},
         }
 
-    def _status_json(self, status: dict[str, Any]) -> bytes:
-        """The status object's JSON with the hardening report's JSON cached (it changes only at
-        start): what one chunk boundary can afford (~15 us)."""
+    def _status_json_exact(self, status: dict[str, Any]) -> bytes:
+        """The status object's JSON through ``json`` (non-finite figures as null), the hardening
+        report's JSON cached (it changes only at start)."""
         hard = status.pop("hardening")
+        return _json(status)[:-1] + b', "hardening": ' + self._hardening_bytes(hard) + b"}"
+
+    def _hardening_bytes(self, hard: dict[str, str]) -> bytes:
         if self._hardening_json is None or self._hardening_src != hard:
             self._hardening_src = dict(hard)
             self._hardening_json = json.dumps(hard).encode()
-        return _json(status)[:-1] + b', "hardening": ' + self._hardening_json + b"}"
+        return self._hardening_json
 
-    def _encode_status_fast(self, status: dict[str, Any]) -> bytes:
-        """The STS frame of the telemetry socket."""
-        return TOPIC_STATUS + self._status_json(status)
+    def _status_json(self) -> bytes:
+        """The status object's JSON, as ``_status_json_exact(self.status())`` writes it (a test
+        holds the two equal) from one format string: ~4 us instead of ~12 us, for the loop's
+        most frequent work (the status reply and topic).  A figure whose text JSON cannot carry
+        (NaN, infinite, not a plain float) sends it the exact way."""
+        sup, eng, clock, comp = self.sup, self.engine, self.clock, self.compute
+        if clock is not None:
+            lat = clock.lateness
+            late_p99, late_max, missed = _jnum(lat.cached[_P99]), repr(lat.max_ns * 1e-9), \
+                clock.missed
+        else:
+            late_p99, late_max, missed = "null", "null", 0
+        alarms = self.alarms()
+        ticks = eng.ticks
+        head = _STATUS_HEAD % (
+            _STATE_NAMES[sup.state], sup.fault.name, _BOOL[sup.tared],
+            _jnum(sup.tare_noise_V * sup.s_n), sup.noise_factor, ticks, ticks * eng.period_s,
+            sup.reference, sup.target, _jnum(sup.force_meas), _jnum(sup.force_est), sup.v_cmd,
+            _BOOL[self.rig.amplifier.enabled], self.cfg.loop.rate_Hz, self._clock_name, ticks,
+            eng.late_ticks, missed, eng.consecutive_late, late_p99, late_max,
+            _jnum(comp.cached[_P50]), _jnum(comp.cached[_P99]), comp.max_ns * 1e-9,
+            self.stalled_s, _BOOL[self.hardening.degraded],
+            json.dumps(alarms) if alarms else "[]")
+        link = repr(self.link_loss)
+        if "nan" in head or "inf" in head or "(" in head or not link[-1].isdigit():
+            return self._status_json_exact(self.status())
+        tail = self._status_tail
+        model = self.models.info["source"]
+        if tail is None or self._tail_src != (model, self.hardening.results):
+            self._tail_src = (model, dict(self.hardening.results))
+            self._status_tail = tail = (
+                b', "version": ' + json.dumps(__version__).encode() + b', "model": '
+                + json.dumps(model).encode() + b', "hardening": '
+                + json.dumps(self._tail_src[1]).encode() + b"}")
+        if self._warnings_src != self.warnings:
+            self._warnings_src = list(self.warnings)
+            self._warnings_json = json.dumps(self.warnings)
+        return (head + self._warnings_json + ', "link_loss": ' + link).encode() + tail
+
+    def _status_body(self) -> bytes:
+        """The status JSON a reply carries: the one built at most ``STATUS_MAX_AGE_S`` ago
+        (at a chunk boundary) unless a command was served since, else built now."""
+        cached = self._status_cache
+        if cached is None or self._boundary - cached[0] > self._status_max_age:
+            return self._build_status()
+        return cached[1]
+
+    def _build_status(self) -> bytes:
+        body = self._status_json()
+        self._status_cache = (self._boundary, body)
+        return body
+
+    def _encode_status_fast(self) -> bytes:
+        """The STS frame of the telemetry socket: the status JSON of the replies."""
+        return TOPIC_STATUS + self._status_body()
 
     def _notify_status(self) -> str:
         """The one-line STATUS= for systemd: state and loop health."""
@@ -558,6 +790,9 @@ class Daemon:
         """Start the loop-health histograms and late-tick counts afresh (benchmarks)."""
         for h in self._hists:
             h.reset()
+        for st in self.steps.values():
+            st.reset()
+        self.counters.housekeeping_overruns = 0
         if self.clock is not None:
             self.clock.missed = 0
         self.engine.late_ticks = 0
@@ -586,11 +821,13 @@ class Daemon:
             self.link_loss = d_lost / (d_lost + d_ticks) if d_lost + d_ticks > 0 else 0.0
         self._link_prev = (t, ticks, lost)
 
-    def _count_subscribers(self) -> None:
+    def _count_subscribers(self, limit: int = 64) -> None:
+        """Read up to ``limit`` connection events of the telemetry socket's monitor."""
         mon, c = self._pub_monitor, self.counters
-        for _ in range(64):
+        for _ in range(limit):
             try:
-                event = recv_monitor_message(mon, zmq.NOBLOCK)["event"]
+                # frame 0: the event (uint16) and its value (uint32), native order
+                event = _MONITOR_EVENT.unpack_from(mon.recv_multipart(zmq.NOBLOCK)[0])[0]
             except zmq.Again:
                 return
             if event == zmq.EVENT_ACCEPTED:
@@ -603,9 +840,9 @@ class Daemon:
             return
         self._abuse_seen = self.limits.abusive
         if self._log_ok("abuse"):
-            self.log.warning("a client keeps sending above its rate limit",
-                             rate_Hz=self.cfg.api.client_rate_Hz,
-                             fault=self.cfg.api.command_abuse_fault)
+            self._log_later("warning", "a client keeps sending above its rate limit",
+                            rate_Hz=self.cfg.api.client_rate_Hz,
+                            fault=self.cfg.api.command_abuse_fault)
         if self.cfg.api.command_abuse_fault:
             self.sup.fail(Fault.COMMAND_ABUSE)
 
@@ -613,22 +850,36 @@ class Daemon:
         """Called by the device clock every few ms while it waits for a sample that does not
         come (a stalled DAQ): the watchdog and the command socket are served from here."""
         self.stalled_s = waited_s
+        self._status_cache = None  # what status says moves on while the clock waits
         self.notifier.watchdog_if_due(time.monotonic_ns())
         self._poll_commands()
+        self._render_log()
 
-    def _drain_events(self, limit: int = 1) -> None:
-        """Render up to ``limit`` supervisor events as log lines (~50 us each: one per chunk
-        boundary in the loop, all at shutdown)."""
-        ev = self.sup.events
-        for _ in range(limit):
-            if not ev:
-                return
-            tick, state, why = ev.popleft()
-            if state in ("FAULT", "ESTOP"):
-                self.log.error("state", state=state, reason=why, tick=tick,
-                               fault=self.sup.fault.name)
+    def _render_log(self, limit: int = 1) -> bool:
+        """Render up to ``limit`` log lines (~15-50 us each: one per chunk boundary in the
+        loop, all at shutdown): the daemon's queued lines first, then the supervisor's events
+        (each also updates systemd's STATUS=).  Returns whether any was rendered."""
+        q, ev = self._log_queue, self.sup.events
+        done = 0
+        while done < limit:
+            if q:
+                level, event, kw = q.popleft()
+                getattr(self.log, level)(event, **kw)
+            elif ev:
+                tick, state, why = ev.popleft()
+                if state in ("FAULT", "ESTOP"):
+                    detail = (self.engine.last_driver_error
+                              if self.sup.fault.name == "DRIVER" else None)
+                    self.log.error("state", state=state, reason=why, tick=tick,
+                                   fault=self.sup.fault.name,
+                                   **({"detail": detail} if detail else {}))
+                else:
+                    self.log.info("state", state=state, reason=why, tick=tick)
+                self.notifier.status(self._notify_status())
             else:
-                self.log.info("state", state=state, reason=why, tick=tick)
+                break
+            done += 1
+        return done > 0
 
     # ------------------------------------------------------------------ the loop
     def request_stop(self, signum: int = 0, _frame: object = None) -> None:
@@ -641,6 +892,7 @@ class Daemon:
             signal.signal(sig, self.request_stop)
         self.hardening = harden(cfg.rt.enabled, cfg.rt.priority, cfg.rt.cpu, cfg.rt.lock_memory,
                                 cfg.rt.dma_latency)
+        self.hardening.results["io_threads"] = self._io_threads
         self.log.info("start", version=__version__, rig=self.rig.name,
                       command=self.cmd_endpoint, telemetry=self.tlm_endpoint,
                       rate_Hz=cfg.loop.rate_Hz, **self.hardening.results)
@@ -655,53 +907,80 @@ class Daemon:
         engine, chunk = self.engine, cfg.api.poll_every_ticks
         status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz / chunk))
         deadline = None if max_seconds is None else time.monotonic() + max_seconds
-        now = time.monotonic_ns
+        now = self._now
+        clock = self.clock
         chunks = 0
         notifier = self.notifier
-        pending: dict[str, Any] | None = None
-        health: dict[str, Any] | None = None
+        steps = self.steps
+        s_status, s_log, s_checks = steps["status_topic"], steps["log"], steps["checks"]
+        s_subs, s_quant, s_build = steps["subscribers"], steps["quantiles"], steps["status"]
+        status_due = checks_due = 1  # the boundary at which each periodic step is due next
         stopping_since: float | None = None
         # everything is allocated by now: freeze it and stop the collector, so that no collection
         # pause ever lands in the loop (a full collection here takes ~50 ms)
         freeze_gc(self.hardening)
         self.log.info("gc", gc_freeze=self.hardening.results["gc_freeze"])
-        if self.clock is not None:
-            self.clock.start()
+        if clock is not None:
+            clock.start()
         self.rig.on_wait(self._while_waiting)
         try:
             while True:
                 engine.run(chunk, compute=self.compute)
                 t0 = now()
+                # the work below must end before the next tick is due (the host clock knows
+                # when); each step runs when its estimate fits (Step, _fits)
+                end = self._slack_end()
                 self.stalled_s = 0.0
                 chunks += 1
+                self._boundary += 1
                 if chunks == 1:  # the loop runs: READY=1, before the first watchdog ping
                     notifier.ready(self._notify_status())
                 # the watchdog is pinged by the loop itself: a stalled loop stops the pings
                 notifier.watchdog_if_due(t0)
-                self._poll_commands()
-                # the status topic costs ~60 us in all: loop health, the object and its JSON
-                # are made at three successive chunk boundaries, so no tick carries it all
-                phase = chunks % status_every
-                if phase == 0:
-                    health = self.loop_health()
-                elif phase == 1 and health is not None:
-                    pending = self.status(health)
-                    health = None
-                elif phase == 2 and pending is not None:
+                commands, monitor = self._poll()
+                topic_due = chunks >= status_due
+                if commands or topic_due:
+                    # the status JSON of the replies and the topic, a step of its own: built
+                    # when it fits, else the last one serves while it is STATUS_MAX_AGE_S old
+                    cached = self._status_cache
+                    if cached is None or cached[0] != self._boundary:
+                        stale = cached is None or (self._boundary - cached[0]
+                                                   >= self._status_max_age)
+                        if self._fits(s_build, end, must=stale):
+                            t = now()
+                            self._build_status()
+                            s_build.record(now() - t)
+                if commands:
+                    self._serve_commands(end)
+                # the status topic: status_rate_Hz, each one as soon as the slack allows
+                if topic_due and self._fits(s_status, end):
+                    t = now()
                     with contextlib.suppress(zmq.Again):
-                        self.pub.send(self._encode_status_fast(pending), zmq.NOBLOCK)
+                        self.pub.send(self._encode_status_fast(), zmq.NOBLOCK)
                         self.counters.status_sent += 1
-                    pending = None
-                if phase == 3 % status_every:
+                    s_status.record(now() - t)
+                    status_due += status_every
+                    if status_due <= chunks:  # far behind (a stall): no burst to catch up
+                        status_due = chunks + 1
+                if (self._log_queue or self.sup.events) and self._fits(s_log, end):
+                    t = now()
+                    self._render_log()
+                    s_log.record(now() - t)
+                if chunks >= checks_due and self._fits(s_checks, end):
+                    t = now()
                     self._check_link()
-                    self._count_subscribers()
                     self._check_abuse()
                     self._housekeep_logs()
-                elif phase > 2 or status_every < 4:
+                    s_checks.record(now() - t)
+                    checks_due = chunks + status_every
+                if monitor and self._fits(s_subs, end):
+                    t = now()
+                    self._count_subscribers(limit=1)
+                    s_subs.record(now() - t)
+                if self._fits(s_quant, end):  # what slack is left: the quantiles
+                    t = now()
                     self._refresh_quantiles()
-                if self.sup.events:
-                    self._drain_events()
-                    notifier.status(self._notify_status())
+                    s_quant.record(now() - t)
                 if deadline is not None and time.monotonic() >= deadline:
                     self.stop_requested = True
                 if self.stop_requested:
@@ -714,7 +993,10 @@ class Daemon:
                     idle = self.sup.state in (State.IDLE, State.ESTOP, State.FAULT)
                     if idle or time.monotonic() - stopping_since > cfg.loop.shutdown_timeout_s:
                         break
-                self.housekeeping.add(now() - t0)
+                t1 = now()
+                self.housekeeping.add(t1 - t0)
+                if clock is not None and t1 > clock.next_deadline_ns():
+                    self.counters.housekeeping_overruns += 1
         finally:
             self.shutdown()
         return 0
@@ -728,7 +1010,7 @@ class Daemon:
             self.rig.close()
         with contextlib.suppress(Exception):
             self.engine.flush()
-        self._drain_events(limit=len(self.sup.events))
+        self._render_log(limit=len(self.sup.events) + len(self._log_queue))
         self._next_log_summary = 0.0
         self._housekeep_logs()
         for h in self._hists:  # exact figures for the last line

@@ -2,8 +2,15 @@
 
 SCHED_FIFO, CPU affinity, mlockall, timer slack and /dev/cpu_dma_latency are applied to the
 calling thread (the loop thread; call it after libzmq's context exists, so its I/O threads keep
-the normal policy and CPU set).  gc freeze/disable comes after warm-up (``freeze_gc``).  Without
+their own policy and CPU set).  gc freeze/disable comes after warm-up (``freeze_gc``).  Without
 privileges the daemon still runs; ``degraded`` says so.
+
+libzmq's I/O threads carry every request and reply between the sockets and the loop: on a
+machine where other work runs they wait for a CPU like any other thread (milliseconds behind a
+nice 19 batch job that holds its time slice).  ``io_threads`` asks the context, before its
+first socket, for SCHED_FIFO at ``rt.io_priority`` (below the loop's) on the CPUs other than the
+loop's (``ZMQ_THREAD_SCHED_POLICY``, ``ZMQ_THREAD_PRIORITY``, ``ZMQ_THREAD_AFFINITY_CPU_ADD``);
+it is asked only when this thread may use that priority (libzmq aborts on a refusal).
 
 Memory is locked with ``MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT`` (Linux >= 4.4): what is
 resident when ``harden`` runs (the design is computed by then and the heap it freed handed back
@@ -108,6 +115,41 @@ def harden(enabled: bool, priority: int, cpu: int | None, lock_memory: bool,
             h.results["cpu_dma_latency"] = f"failed: {exc.strerror}"
     h.results["gc_freeze"] = "pending: before the loop starts"
     return h
+
+
+def may_use_fifo(priority: int) -> bool:
+    """Whether this process may run a thread at SCHED_FIFO ``priority`` (tried on the calling
+    thread, then undone)."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        return False
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, policy, param)
+    return True
+
+
+def io_threads(ctx: object, priority: int | None, loop_cpu: int | None) -> str:
+    """Ask libzmq's context ``ctx`` (before its first socket) to start its I/O threads at
+    SCHED_FIFO ``priority`` and off ``loop_cpu``; the outcome, as ``harden`` reports.  (libzmq
+    is not imported here: ``ctx`` is a zmq.Context, the option numbers are libzmq's.)"""
+    zmq_sched_policy, zmq_priority, zmq_affinity_add = 4, 3, 7  # zmq.h, libzmq >= 4.3
+    parts = []
+    cpus = sorted(os.sched_getaffinity(0) - ({loop_cpu} if loop_cpu is not None else set()))
+    if loop_cpu is not None and cpus:
+        for c in cpus:
+            ctx.set(zmq_affinity_add, c)  # type: ignore[attr-defined]
+        parts.append(f"cpus {','.join(map(str, cpus))}")
+    if priority is None:
+        parts.insert(0, "normal policy (rt.io_priority unset)")
+    elif may_use_fifo(priority):
+        ctx.set(zmq_sched_policy, os.SCHED_FIFO)  # type: ignore[attr-defined]
+        ctx.set(zmq_priority, priority)  # type: ignore[attr-defined]
+        parts.insert(0, f"SCHED_FIFO {priority}")
+    else:
+        return f"failed: SCHED_FIFO {priority} not permitted (LimitRTPRIO?)"
+    return "ok: " + ", ".join(parts)
 
 
 def lock_all(libc: ctypes.CDLL | None = None) -> str:
