@@ -69,7 +69,8 @@ WIRE_CHUNK = 16 * 1024
 """Bytes taken from the board's TX FIFO at a time for the pty."""
 IDLE_POLL_S = 0.01
 LOCKSTEP_WAIT_S = 0.005
-SPIN_S = 60e-6  # real time: wake this much before a block is due, then spin to it
+SPIN_S = 30e-6  # real time: wake this much before a block is due, then spin to it (a wake-up
+# from a sleep lands some 10-50 µs late on a virtual machine; the spin costs CPU at SCHED_FIFO)
 MAX_CHANNELS = 2
 _STREAMING, _ARMED, _TRIPPED, _LIMITS = (int(Flag.STREAMING), int(Flag.ARMED),
                                          int(Flag.WATCHDOG_TRIPPED), int(Flag.LIMITS_SET))
