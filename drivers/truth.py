@@ -501,15 +501,16 @@ class TruthRig(SimulatedBench):
         poles = [p for p in np.linalg.eigvals(A) if p.imag > 0]
         return sorted((abs(p) / 2 / math.pi, -p.real / abs(p)) for p in poles)
 
-    def linearisation(self, force_step_N: float, operating_voltage_V: float | None = None
+    def linearisation(self, force_N: float, operating_voltage_V: float | None = None
                       ) -> TruthLinearisation:
-        """This plant's exact tick map linearised where the loop holds it: at rest at
-        ``operating_voltage_V`` (default: the design's V_in0), the sensed force raised by
-        ``force_step_N`` (the loop holds the *sensed* force, so the sensing arm moves by
-        (1 + e) force_step_N / k_cal).  The contact chain's ZOH step is this plant's own, the
-        suspension's residual enters from the tick's start as in the tick (its slope at the grip
-        point), the drive c_t V^2 is linearised at the grip voltage; the delay line and the
-        amplifier's bandwidth are the tick's; see ``TruthLinearisation``."""
+        """This plant's exact tick map linearised where the loop holds it: at rest with the
+        sensed force at ``force_N`` (the grip's reference; the loop holds the *sensed* force,
+        so the sensing arm sits at (1 + e) force_N / k_cal).  ``operating_voltage_V`` (default:
+        the design's V_in0) is where the grip starts (its contact force is reported).  The
+        contact chain's ZOH step is this plant's own, the suspension's residual enters from the
+        tick's start as in the tick (its slope at the grip point), the drive c_t V^2 is
+        linearised at the grip voltage; the delay line and the amplifier's bandwidth are the
+        tick's; see ``TruthLinearisation``."""
         cfg, tp = self.cfg, self.truth
         v0 = cfg.design.operating_voltage_V if operating_voltage_V is None \
             else float(operating_voltage_V)
@@ -537,7 +538,7 @@ class TruthRig(SimulatedBench):
 
         ya0 = static_ya(v0)
         yb0 = ya0 * k0 / (k0 + k_b)
-        yb = yb0 + (1.0 + e) * force_step_N / k_cal
+        yb = (1.0 + e) * force_N / k_cal
         ya = yb * (k0 + k_b) / k0
         v_grip = math.sqrt((self._g0 + stiff * ya + residual(ya)) / self._drive_c)
 

@@ -309,7 +309,7 @@ def study_montecarlo(cfg: Config, seed: int | None, plot: Path | None,
         summary["designs"][name] = _design_summary(rs, draws)
     if oracle:
         summary["oracle_rate_weight"] = rate_weight
-        summary["reachability"] = _reachability(rows["default"], rows["oracle"],
+        summary["reachability"] = _reachability(cfg, rows["default"], rows["oracle"],
                                                 summary["designs"])
     text = format_montecarlo(summary)
     if plot is not None:
@@ -318,7 +318,7 @@ def study_montecarlo(cfg: Config, seed: int | None, plot: Path | None,
     return ScenarioResult(summary, text, samples=np.zeros(0))
 
 
-def _reachability(default: list[dict[str, Any]], oracle: list[dict[str, Any]],
+def _reachability(cfg: Config, default: list[dict[str, Any]], oracle: list[dict[str, Any]],
                   designs: dict[str, Any]) -> dict[str, Any]:
     """The default's misses classified against the oracle's runs of the same draws; the
     classes are written into the default's failing rows too."""
@@ -330,13 +330,34 @@ def _reachability(default: list[dict[str, Any]], oracle: list[dict[str, Any]],
         f["floors"] = oracle[f["draw"]]["floors"]
     counts = reachability_counts(classes)
     counts["classes"] = [{"draw": i, **c} for i, c in enumerate(classes) if c]
+    # the converse: the oracle's misses that the default meets (the oracle is the least-variance
+    # estimator, not the least-maximum one)
+    converse = reachability_counts(classify_misses([r["calibrated"] for r in oracle],
+                                                   [r["calibrated"] for r in default]))
+    counts["oracle_misses_default_meets"] = {k: v["reachable"]
+                                             for k, v in converse["per_bound"].items()}
     dv = [r["floors"]["static_dV_V"] for r in oracle]
     std = [r["floors"]["kalman_std_N"] for r in oracle]
-    limit = {b.figure: b for b in SPEC_BOUNDS}["v_dev_peak_V"].limit
-    counts["floors"] = {"static_dV_max_V": max(dv),
-                        "static_dV_above_bound": [i for i, v in enumerate(dv) if v > limit],
-                        "kalman_std_min_N": min(std), "kalman_std_max_N": max(std),
-                        "static_dV_V": dv, "kalman_std_N": std}
+    cl = [r["design"]["closed_loop"] for r in oracle]
+    counts["oracle_closed_loop"] = {
+        "t95_ms": [min(c["t95_ms"] for c in cl), max(c["t95_ms"] for c in cl)],
+        "overshoot_pct_max": max(c["overshoot_pct"] for c in cl),
+        "v_dev_peak_V": [min(c["v_dev_peak_V"] for c in cl), max(c["v_dev_peak_V"] for c in cl)]}
+    by = {b.figure: b for b in SPEC_BOUNDS}
+    # the exact Kalman error over the raw measurement's white std: about the least fraction a
+    # causal linear estimator leaves (the measured figure's raw error also holds the MS3110
+    # filter's lag; 1/f and mains add to both)
+    raw_std = math.sqrt(cfg.noise.measurement_variance_V2) * cfg.sensing.sensitivity_N_per_V
+    ceiling = [100.0 * (1.0 - v / raw_std) for v in std]
+    counts["floors"] = {
+        "static_dV_max_V": max(dv),
+        "static_dV_above_bound": [i for i, v in enumerate(dv)
+                                  if not by["v_dev_peak_V"].met(v)],
+        "kalman_std_min_N": min(std), "kalman_std_max_N": max(std),
+        "noise_reduction_ceiling_min_pct": min(ceiling),
+        "noise_reduction_ceiling_below_bound": [i for i, v in enumerate(ceiling)
+                                                if not by["noise_reduction_pct"].met(v)],
+        "static_dV_V": dv, "kalman_std_N": std, "noise_reduction_ceiling_pct": ceiling}
     return counts
 
 
@@ -439,6 +460,9 @@ def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
         c = r["per_bound"][b.figure]
         lines.append(f"  {b.label + ' ' + b.text().replace('bound ', ''):<28}{c['missed']:>8}"
                      f"{c['unreachable']:>13}{c['reachable']:>11}{c['unmeasured']:>12}")
+    conv = r["oracle_misses_default_meets"]
+    lines.append("  the converse, bounds the oracle misses and the default meets: " + ", ".join(
+        f"{b.label} {conv[b.figure]}" for b in SPEC_BOUNDS))
     lines.append(f"  draws missing a bound: {r['missed_any']}; every miss unreachable: "
                  f"{r['only_unreachable']}; a reachable miss: {r['some_reachable']}")
     lines.append(f"  all bounds met or out of reach: {r['pass_or_unreachable']}/{n} "
@@ -450,6 +474,14 @@ def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
                  + (f" ({', '.join(f'#{i}' for i in above)})" if above else "")
                  + f"; exact Kalman error std {f['kalman_std_min_N'] * 1e6:.4f}-"
                  f"{f['kalman_std_max_N'] * 1e6:.4f} uN")
+    low = f["noise_reduction_ceiling_below_bound"]
+    lines.append(f"  1 - that std / the raw white noise's: down to "
+                 f"{f['noise_reduction_ceiling_min_pct']:.2f} %, below 90 % on {len(low)} draws"
+                 + (f" ({', '.join(f'#{i}' for i in low)})" if low else ""))
+    c = r["oracle_closed_loop"]
+    lines.append(f"  oracle's noise-free step on its own model: t95 {c['t95_ms'][0]:.2f}-"
+                 f"{c['t95_ms'][1]:.2f} ms, overshoot <= {c['overshoot_pct_max']:.3f} %, |u| "
+                 f"{c['v_dev_peak_V'][0]:.2f}-{c['v_dev_peak_V'][1]:.2f} V (model input)")
     return lines
 
 

@@ -160,3 +160,17 @@ def test_a_low_damping_draw_is_out_of_reach_and_a_nominal_one_is_met(default_cfg
     assert r["default"]["misses"] == [] and r["oracle"]["misses"] == [] and r["classes"] == {}
     assert 1.0 - r["floors"]["kalman_std_N"] / raw_std > 0.91
     assert math.isfinite(r["oracle"]["calibrated"]["t95_ms"])
+
+
+@pytest.mark.slow
+def test_the_study_prints_and_returns_the_classification(default_cfg):
+    from gripperd.montecarlo import study_montecarlo
+
+    r = study_montecarlo(default_cfg, 1, None, n=2, oracle=True)
+    s = r.summary
+    assert set(s["designs"]) == {"paper", "offset_free", "default", "oracle"}
+    reach = s["reachability"]
+    assert reach["n"] == 2 and set(reach["per_bound"]) == {b.figure for b in SPEC_BOUNDS}
+    assert len(reach["floors"]["static_dV_V"]) == 2 and s["oracle_rate_weight"] > 0.0
+    assert "all bounds met or out of reach" in r.text and "oracle" in r.text
+    assert len(s["designs"]["oracle"]["figures"]) == 2
