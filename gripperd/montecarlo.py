@@ -160,11 +160,17 @@ def oracle_design(cfg: Config, rate_weight: float) -> tuple[Design, dict[str, fl
     exact plant (``oracle_plant``); and the draw's floors that need no grip: the voltage
     excursion the 10 uN grip needs at rest (``static_dV_V``) and the exact plant's Kalman
     error std (``kalman_std_N``, the white noises only: no causal linear estimator does
-    better)."""
+    better), beside the std of the force the input noise excites without feedback
+    (``ringing_std_N``: what an estimator that resolves none of it is off by)."""
+    import scipy.linalg
+
     pm, lin = oracle_plant(cfg, rate_weight)
     d = design_on(oracle_config(cfg), pm)
+    p = pm.plant
+    ringing = scipy.linalg.solve_discrete_lyapunov(p.A, pm.G @ pm.G.T * pm.input_variance_V2)
     return d, {"static_dV_V": lin.grip_voltage_V - lin.operating_voltage_V,
-               "kalman_std_N": d.estimate_error_std_N}
+               "kalman_std_N": d.estimate_error_std_N,
+               "ringing_std_N": float(np.sqrt((p.C @ ringing @ p.C.T)[0, 0]))}
 
 
 def run_grip(cfg: Config, d: Design, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
@@ -338,6 +344,7 @@ def _reachability(cfg: Config, default: list[dict[str, Any]], oracle: list[dict[
                                              for k, v in converse["per_bound"].items()}
     dv = [r["floors"]["static_dV_V"] for r in oracle]
     std = [r["floors"]["kalman_std_N"] for r in oracle]
+    resolved = [r["floors"]["kalman_std_N"] / r["floors"]["ringing_std_N"] for r in oracle]
     cl = [r["design"]["closed_loop"] for r in oracle]
     counts["oracle_closed_loop"] = {
         "t95_ms": [min(c["t95_ms"] for c in cl), max(c["t95_ms"] for c in cl)],
@@ -354,6 +361,7 @@ def _reachability(cfg: Config, default: list[dict[str, Any]], oracle: list[dict[
         "static_dV_above_bound": [i for i, v in enumerate(dv)
                                   if not by["v_dev_peak_V"].met(v)],
         "kalman_std_min_N": min(std), "kalman_std_max_N": max(std),
+        "kalman_over_ringing": [min(resolved), max(resolved)],
         "noise_reduction_ceiling_min_pct": min(ceiling),
         "noise_reduction_ceiling_below_bound": [i for i, v in enumerate(ceiling)
                                                 if not by["noise_reduction_pct"].met(v)],
@@ -474,6 +482,9 @@ def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
                  + (f" ({', '.join(f'#{i}' for i in above)})" if above else "")
                  + f"; exact Kalman error std {f['kalman_std_min_N'] * 1e6:.4f}-"
                  f"{f['kalman_std_max_N'] * 1e6:.4f} uN")
+    k = f["kalman_over_ringing"]
+    lines.append(f"  that std over the std of the force the input noise excites (open loop): "
+                 f"{k[0]:.3f}-{k[1]:.3f}")
     low = f["noise_reduction_ceiling_below_bound"]
     lines.append(f"  1 - that std / the raw white noise's: down to "
                  f"{f['noise_reduction_ceiling_min_pct']:.2f} %, below 90 % on {len(low)} draws"
