@@ -479,7 +479,7 @@ def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
     above = f["static_dV_above_bound"]
     lines.append(f"  floors without a grip (linearised truth): |dV| at rest for 10 uN up to "
                  f"{f['static_dV_max_V']:.2f} V, above 10 V on {len(above)} draws"
-                 + (f" ({', '.join(f'#{i}' for i in above)})" if above else "")
+                 + (f": {', '.join(str(i) for i in above)}" if above else "")
                  + f"; exact Kalman error std {f['kalman_std_min_N'] * 1e6:.4f}-"
                  f"{f['kalman_std_max_N'] * 1e6:.4f} uN")
     k = f["kalman_over_ringing"]
@@ -488,7 +488,7 @@ def _format_reachability(r: dict[str, Any], n: int) -> list[str]:
     low = f["noise_reduction_ceiling_below_bound"]
     lines.append(f"  1 - that std / the raw white noise's: down to "
                  f"{f['noise_reduction_ceiling_min_pct']:.2f} %, below 90 % on {len(low)} draws"
-                 + (f" ({', '.join(f'#{i}' for i in low)})" if low else ""))
+                 + (f": {', '.join(str(i) for i in low)}" if low else ""))
     c = r["oracle_closed_loop"]
     lines.append(f"  oracle's noise-free step on its own model: t95 {c['t95_ms'][0]:.2f}-"
                  f"{c['t95_ms'][1]:.2f} ms, overshoot <= {c['overshoot_pct_max']:.3f} %, |u| "
