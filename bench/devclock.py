@@ -189,6 +189,7 @@ def driver_rig(cfg: Config, link: Any, daq_mod: Any = None) -> tuple[Rig, Any]:
 class _NullClock:
     lockstep = True
     period_s = 5e-5
+    late_after_s = 5e-5
 
     def __init__(self) -> None:
         self.k = -1

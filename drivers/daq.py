@@ -20,7 +20,9 @@ clock's index jumps over them (like a skipped host-clock tick).  ``lateness_s`` 
 current sample is handled: now minus its due time, the earliest observed arrival of its frame
 (a leaky minimum of arrival time - sample index x period, so clock drift is followed) plus one
 period per sample before it in the frame.  0 while the host keeps up; a stall, a USB hiccup or
-a backlog in the OS buffer all show as lateness.  No sample for ``stall_timeout_s`` raises
+a backlog in the OS buffer all show as lateness.  A tick is late past the playout slack
+(``DeviceClock.late_after_s``: the delay less the block in flight), where its output would
+miss its slot at the device.  No sample for ``stall_timeout_s`` raises
 ``DriverError``.  (Against the emulator's host-paced lockstep mode, flagged in its ID frame, the
 clock reports ``lockstep`` and only the backlog.)  A disconnect (``SerialException``/EIO) raises
 ``DriverError`` with HV forced off on the host side (the firmware disarms by its watchdog); the
@@ -112,6 +114,7 @@ class DaqStats:
     delay_max_samples: int = -1
     delay_mismatch_frames: int = 0  # echoes showing another delay than the measured one
     max_backlog_samples: int = 0
+    late_arrival_frames: int = 0  # arrived > a block period after the earliest-arrival schedule
 
     @property
     def crc_errors(self) -> int:
@@ -416,6 +419,8 @@ class SerialDaq:
             self._t_ref = obs
         else:
             self._t_ref = ref + n * p * DRIFT_ALLOWANCE
+            if obs - ref > n * p:
+                st.late_arrival_frames += 1
         if CODE_MAX in c0 or CODE_MIN in c0:
             st.saturated_samples += c0.count(CODE_MAX) + c0.count(CODE_MIN)
         if flags & (_LATE | _CLAMPED | _OVERRUN):
@@ -924,6 +929,10 @@ class DeviceClock:
         self.wait: Callable[[], int] = daq.next_sample
         self.lateness_s: Callable[[], float] = (daq.backlog_s if self.lockstep
                                                 else daq.lateness_s)
+        # a sample handled later than this after it was due has an output that misses its
+        # playout slot (docs/daq-protocol.md, "Late"): the delay less the block still in flight
+        block = daq.params.block_samples
+        self.late_after_s = max(1, daq.delay_samples - block) * self.period_s
 
 
 class DaqReadout:

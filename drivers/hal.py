@@ -37,6 +37,10 @@ class Clock(Protocol):
     lockstep: bool
     """True when the clock waits for the loop (simulated, or a host-paced emulator): the engine
     then judges no lateness, since real time means nothing to it."""
+    late_after_s: float
+    """A tick whose ``lateness_s`` exceeds this is late (consecutive late ticks latch FAULT):
+    one period for the host clock (the next deadline has passed); for the DAQ's device clock
+    the playout slack, beyond which the tick's output misses its slot at the device."""
 
     def wait(self) -> int:
         """Block until the next tick; return its index (0, 1, 2, ...)."""

@@ -54,6 +54,7 @@ class SimClock:
 
     def __init__(self, rig: SimulatedBench, step: Callable[[], int]) -> None:
         self.period_s = rig.period_s
+        self.late_after_s = rig.period_s
         self.wait = step
 
     def lateness_s(self) -> float:

@@ -145,6 +145,7 @@ class HostClock:
                  now_ns: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep):
         self.period_s = period_s
+        self.late_after_s = period_s  # late: the next deadline has passed
         self.period_ns = round(period_s * 1e9)
         self.margin_ns = round(spin_margin_s * 1e9)
         self.on_tick = on_tick

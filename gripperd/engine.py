@@ -59,7 +59,7 @@ class LoopEngine:
         pack_into, row_size = tel.row.pack_into, tel.row.size
         s, n = self.comp.s, self.comp.n
         k_ifm, period = self.k_ifm, self.period_s
-        late_limit = period
+        late_limit = rig.clock.late_after_s
         late_fault = self.cfg.loop.late_ticks_fault
         paced = not rig.clock.lockstep
         now = time.monotonic_ns

@@ -268,6 +268,30 @@ def test_first_tick_skips_what_queued_before_the_loop_ran():
         assert clock.lateness_s() == 0.0
 
 
+def test_late_is_past_the_playout_slack_and_late_arrivals_are_counted():
+    """The device clock's tick is late when its output can no longer make its playout slot: the
+    measured delay less the block still in flight; a frame that arrives later than the
+    earliest-arrival schedule is counted as the link's."""
+    fw = FakeFirmware(delay=8, block=4)
+    daq = make(fw)
+    daq.connect()
+    clock, _, _ = rig_parts(daq)
+    assert clock.late_after_s == pytest.approx(4 * P)
+    for _ in range(16):
+        clock.wait()
+    while daq._i != daq._len - 1:
+        clock.wait()
+    arrivals0 = daq.stats.late_arrival_frames
+    fw.clock.t += 10 * P  # the next frame reaches the host 10 periods late
+    clock.wait()
+    assert clock.lateness_s() > clock.late_after_s  # a late tick
+    assert daq.stats.late_arrival_frames - arrivals0 >= 1
+    fw = FakeFirmware(delay=2, block=4)  # never below one period
+    daq = make(fw)
+    daq.connect()
+    assert rig_parts(daq)[0].late_after_s == pytest.approx(P)
+
+
 def test_stall_raises_then_recovers():
     fw = FakeFirmware(delay=0, block=2)
     daq = make(fw, stall_timeout_s=0.05)

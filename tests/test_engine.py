@@ -19,6 +19,7 @@ class LateClock:
     def __init__(self, inner, late_from: int):
         self.inner, self.late_from = inner, late_from
         self.period_s = inner.period_s
+        self.late_after_s = inner.period_s
         self.k = -1
 
     def wait(self):

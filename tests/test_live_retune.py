@@ -412,6 +412,7 @@ class LateClock:
     def __init__(self, inner: Any, period_s: float):
         self.inner = inner
         self.period_s = period_s
+        self.late_after_s = period_s
         self.late_left = 0
 
     def wait(self) -> int:
