@@ -6,9 +6,14 @@ connect, send a burst of ``status`` requests back to back, disconnect and start 
 telemetry subscribers that connect, drain for a while and leave.
 
 ``snapshot(pid)``: what the kernel counted for the loop thread and the machine (context
-switches, page faults, interrupts per CPU, steal time of the hypervisor); ``delta(a, b)``.
+switches, page faults, the thread's time on a CPU, interrupts per CPU, steal time of the
+hypervisor); ``delta(a, b)``.
 
 ``python bench/load.py clients CMD TLM SECONDS``: the client process (started by ``Load``).
+``python bench/load.py echo CMD TLM CPU``: the round trip's floor, a server that answers every
+request at once with a status-sized reply, hardened as the daemon's loop is (SCHED_FIFO 80 on
+CPU, libzmq's I/O threads at SCHED_FIFO 10 on the others) and blocking in ``poll`` between
+requests; TLM is a PUB socket that sends nothing (the load's subscribers connect to it).
 """
 
 from __future__ import annotations
@@ -160,6 +165,8 @@ def snapshot(pid: int | None = None, tid: int | None = None) -> dict[str, Any]:
             st = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
             f = st[st.rindex(")") + 2:].split()
             snap["minflt"], snap["majflt"] = int(f[7]), int(f[9])
+            # time on a CPU, ns (schedstat): against RT throttling's 95 % of each second
+            snap["cpu_ns"] = int(Path(f"/proc/{pid}/task/{tid}/schedstat").read_text().split()[0])
             for line in Path(f"/proc/{pid}/task/{tid}/status").read_text().splitlines():
                 if line.startswith("voluntary_ctxt_switches"):
                     snap["vcsw"] = int(line.split()[1])
@@ -183,6 +190,8 @@ def delta(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     for k in ("minflt", "majflt", "vcsw", "nvcsw"):
         if k in a and k in b:
             out[k] = b[k] - a[k]
+    if "cpu_ns" in a and "cpu_ns" in b:
+        out["cpu_pct"] = 100.0 * (b["cpu_ns"] - a["cpu_ns"]) * 1e-9 / dt
     if "cpus" in b:
         out["cpus"] = b["cpus"]
     return out
@@ -199,8 +208,47 @@ def rt_throttling() -> dict[str, int]:
     return out
 
 
+def echo_main(cmd_ep: str, tlm_ep: str, cpu: int) -> int:
+    """The round trip without the daemon's work (see the module docstring), until SIGTERM."""
+    import json
+
+    import zmq
+
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    ctx = zmq.Context()
+    others = sorted(os.sched_getaffinity(0) - {cpu})
+    ctx.set(zmq.THREAD_SCHED_POLICY, os.SCHED_FIFO)
+    ctx.set(zmq.THREAD_PRIORITY, 10)
+    for c in others:
+        ctx.set(zmq.THREAD_AFFINITY_CPU_ADD, c)
+    router, pub = ctx.socket(zmq.ROUTER), ctx.socket(zmq.PUB)
+    for sock, ep in ((router, cmd_ep), (pub, tlm_ep)):
+        sock.setsockopt(zmq.LINGER, 0)
+        sock.bind(ep)
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
+    body = json.dumps({"state": "GRIP", "pad": "x" * 1100}).encode()[1:]
+    while not stop:
+        if not router.poll(100):
+            continue
+        while True:
+            try:
+                frames = router.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            rid = json.loads(frames[-1]).get("id")
+            router.send_multipart([*frames[:-1], b'{"v": 1, "id": %d, "ok": true, ' % rid + body])
+    ctx.destroy(0)
+    return 0
+
+
 if __name__ == "__main__":
     if sys.argv[1:2] == ["clients"]:
         a = sys.argv[2:]
         sys.exit(clients_main(a[0], a[1], float(a[2]), int(a[3]), int(a[4])))
-    sys.exit("usage: load.py clients CMD_EP TLM_EP SECONDS N_CLIENTS N_SUBSCRIBERS")
+    if sys.argv[1:2] == ["echo"]:
+        a = sys.argv[2:]
+        sys.exit(echo_main(a[0], a[1], int(a[2])))
+    sys.exit("usage: load.py clients CMD_EP TLM_EP SECONDS N_CLIENTS N_SUBSCRIBERS | "
+             "echo CMD_EP TLM_EP CPU")

@@ -15,8 +15,11 @@ telemetry clients on the daemon's ipc endpoints):
 (e) command round trip while the loop runs
 (f) telemetry delivered to a subscriber, samples lost
 (g) resident and locked memory of the daemon, its growth over 60 s (idle host run)
-(i) the floor: the bare paced loop (`gripperd latency-test`) on the same CPU, idle and loaded,
-    and what the kernel counted during each run (context switches, faults, interrupts, steal)
+(i) the floor: the bare paced loop (`gripperd latency-test`) on the same CPU, idle and loaded
+    (over a range of spin margins: lateness against the loop thread's CPU use), and what the
+    kernel counted during each run (context switches, faults, CPU use, interrupts, steal)
+(j) the work between chunks of ticks, step by step (the daemon's stats.housekeeping_steps): what
+    each step cost when it ran, how often it waited for the slack and how often it was forced
 
 The in-process figures run with the loop's hardening (SCHED_FIFO on one CPU, the collector
 frozen and off).  Wall-clock figures live here, never in the unit tests.  Progress goes to
@@ -66,7 +69,11 @@ CPUS = sorted(os.sched_getaffinity(0))
 LOOP_CPU = CPUS[-1]
 RTT_INTERVAL_S = 1 / 150
 """One status request every 6.7 ms: under the daemon's limit of 200 a second per client."""
-"""The loop's CPU in every timed run (rt.cpu); the load's hogs take all the others."""
+SPIN_MARGINS_S = (15e-6, 20e-6, 25e-6, 30e-6, 40e-6)
+"""The bare loop under load at each of these spin margins (and the configured one)."""
+STEPS = ("telemetry_frame", "telemetry_send", "commands", "status", "status_topic", "log",
+         "checks", "subscribers", "quantiles")
+"""The daemon's housekeeping steps, in the order of the report."""
 
 
 def log(msg: str) -> None:
@@ -317,6 +324,8 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
                 "d_lateness": stats_d["lateness"], "d_loop": stats_d["loop"],
                 "d_compute": stats_d["compute"], "d_housekeeping": stats_d["housekeeping"],
                 "d_daq": stats_d.get("daq"), "d_seconds": quiet_s,
+                "d_steps": stats_d.get("housekeeping_steps"), "d_counters": stats_d["counters"],
+                "d_overrun": stats_d.get("housekeeping_overrun"),
                 "d_kernel": loadgen.delta(k0, k1), "hardening": status["hardening"],
                 "e_rtt_p50_s": float(np.percentile(rtt_a, 50)),
                 "e_rtt_p99_s": float(np.percentile(rtt_a, 99)),
@@ -335,6 +344,34 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
             devclock.stop_process(proc, timeout_s=20.0)
         out["daemon_exit"] = proc.returncode
     return out
+
+
+def rtt_floor(round_trips: int) -> dict:
+    """The round trip's floor: `status` requests paced as (e)'s against a server that answers
+    at once (bench/load.py echo: the daemon's hardening, no loop, no work), under the same load
+    (the CPU hogs and the burst clients, on the echo's endpoints)."""
+    tmp = Path(tempfile.mkdtemp(prefix="gripperd-echo-"))
+    cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "load.py"), "echo", cmd_ep,
+                             tlm_ep, str(LOOP_CPU)], cwd=ROOT)
+    try:
+        _wait_path(tmp / "cmd.sock", proc, 10.0)
+        client = Client(cmd_ep, timeout_s=5.0)
+        rtt = []
+        with loadgen.Load([c for c in CPUS if c != LOOP_CPU] or CPUS, cmd_ep, tlm_ep,
+                          seconds=round_trips * RTT_INTERVAL_S + 10):
+            time.sleep(1.0)
+            for _ in range(round_trips):
+                t0 = time.perf_counter()
+                client.request("status")
+                rtt.append(time.perf_counter() - t0)
+                time.sleep(max(0.0, t0 + RTT_INTERVAL_S - time.perf_counter()))
+        client.close()
+    finally:
+        devclock.stop_process(proc)
+    a = np.array(rtt)
+    return {"requests": round_trips, "p50_s": float(np.percentile(a, 50)),
+            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max())}
 
 
 def latency_floor(seconds: float, loaded: bool, spin_margin_s: float | None = None) -> dict:
@@ -422,6 +459,7 @@ def machine() -> dict:
             cpu = line.split(":", 1)[1].strip()
             break
     rtk = Path("/sys/kernel/realtime")
+    sim = load_config(SIM)
     hyp = "hypervisor" in Path("/proc/cpuinfo").read_text()
     return {
         "cpu": cpu, "cores": os.cpu_count(), "kernel": platform.release(),
@@ -432,6 +470,9 @@ def machine() -> dict:
         "python": platform.python_version(), "numpy": np.__version__,
         "cobs_codec": __import__("gripperd.drivers.cobs", fromlist=["CODEC"]).CODEC,
         "load_avg": os.getloadavg(), "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "loop_config": {"spin_margin_s": sim.loop.spin_margin_s,
+                        "poll_every_ticks": sim.api.poll_every_ticks,
+                        "command_budget_s": sim.api.command_budget_s},
     }
 
 
@@ -476,7 +517,48 @@ def _kernel_row(name: str, k: dict, extra: str = "") -> str:
     irq = k["irqs_per_s"].get(LOOP_CPU, float("nan"))
     steal = k["steal_pct"].get(f"cpu{LOOP_CPU}", float("nan"))
     return (f"| {name} | {k.get('nvcsw', '-')} / {k.get('vcsw', '-')} | {k.get('minflt', '-')} / "
-            f"{k.get('majflt', '-')} | {irq:,.0f} | {steal:.2f} % | {extra} |")
+            f"{k.get('majflt', '-')} | {k.get('cpu_pct', float('nan')):.0f} % | {irq:,.0f} | "
+            f"{steal:.2f} % | {extra} |")
+
+
+def _steps_table(daemons: dict) -> list[str]:
+    """(j): the daemon's housekeeping steps, idle and loaded (host clock)."""
+    runs = [(k, d) for k, d in daemons.items() if d.get("d_steps")]
+    if not runs:
+        return []
+    L = ["", "The work between chunks of ticks, step by step (`stats.housekeeping_steps`, the "
+         "same `d` window): a step runs when the second longest of its last 8 costs fits before "
+         "the next tick's deadline (less 3 µs), else it waits for the next boundary, and runs "
+         "anyway (*forced*) once it has waited its limit. Cost when it ran, p50 / p99 / max; "
+         "boundaries it waited; runs forced:", "",
+         "| step | " + " | ".join(k.replace("_", " ") for k, _ in runs) + " |",
+         "|---|" + "---|" * len(runs)]
+    for name in STEPS:
+        cells = []
+        for _, d in runs:
+            h = d["d_steps"].get(name)
+            if not h or not h["n"]:
+                cells.append(f"not run (waited {h['deferred'] if h else 0})")
+                continue
+            cells.append(f"{h['n']:,} runs: {fmt_us(h['p50_s'])} / {fmt_us(h['p99_s'])} / "
+                         f"{fmt_us(h['max_s'])}; waited {h['deferred']:,}, forced {h['forced']:,}")
+        L.append(f"| {name} | " + " | ".join(cells) + " |")
+    cells = []
+    for _, d in runs:
+        c = d["d_counters"]
+        boundaries = max(1, c.get("boundaries", 0))
+        ov = d.get("d_overrun") or {}
+        cells.append(f"{c.get('housekeeping_overruns', 0):,} of {boundaries:,} boundaries "
+                     f"({100 * c.get('housekeeping_overruns', 0) / boundaries:.2f} %), by "
+                     f"{fmt_us(ov.get('p50_s'))} / {fmt_us(ov.get('p99_s'))} / "
+                     f"{fmt_us(ov.get('max_s'))}")
+    L.append("| *ended after the next deadline (by p50 / p99 / max)* | " + " | ".join(cells)
+             + " |")
+    cells = [f"{d['d_counters'].get('housekeeping_late_ticks', 0):,} of "
+             f"{d['d_loop']['late_ticks']:,}" for _, d in runs]
+    L.append("| *late ticks the work made late (of all late ticks)* | " + " | ".join(cells)
+             + " |")
+    return L
 
 
 def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floors: dict,
@@ -488,8 +570,12 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
     g1 = host_idle["g_end"]
     late_rate = host_load["d_loop"]["late_ticks"] / max(1, host_load["d_loop"]["ticks"])
     lat_p99 = host_load["d_lateness"]["p99_s"]
+    lat_p99 = float("nan") if lat_p99 is None else lat_p99  # no quantile pass yet
     fl = floors.get("loaded") or {}
     fl_lat = fl.get("lateness", {})
+    fl_missed = fl.get("late_tick_rate", float("nan"))
+    rtt_fl = floors.get("rtt") or {}
+    hk_late = host_load.get("d_counters", {}).get("housekeeping_late_ticks", 0)
     rtt_p99_all = max(host_load["e_rtt_p99_s"], daemons["device_loaded"].get("e_rtt_p99_s", 0))
     lost_all = sum(d.get("f_lost", 0) for d in daemons.values())
     n_rep = len(runs)
@@ -508,14 +594,17 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
          + " ticks/s", "≥ 100,000", sprd["b_ticks_per_s"]["median"] >= 100_000),
         ("(c) GRIP math, fused vs numpy", sp(sprd, "c_ratio", 1, "{:.1f}") + "× cheaper", "≥ 5×",
          sprd["c_ratio"]["median"] >= 5),
-        ("Host clock under load: late ticks", f"{100 * late_rate:.3f} %", "≤ 0.1 %",
-         late_rate <= 1e-3),
+        ("Host clock under load: late ticks", f"{100 * late_rate:.3f} %, "
+         f"{100 * hk_late / max(1, host_load['d_loop']['ticks']):.3f} % made late by the "
+         f"housekeeping (bare loop under the CPU hogs: {100 * fl_missed:.3f} % of its deadlines "
+         "missed)", "≤ 0.1 %", late_rate <= 1e-3),
         ("Host clock under load: lateness p99", f"{fmt_us(lat_p99)} (bare loop, same load: "
          f"{fmt_us(fl_lat.get('p99_s'))})", "≤ 20 µs", lat_p99 <= 20e-6),
         ("Command round trip p99 under load (host; device)",
          f"{host_load['e_rtt_p99_s'] * 1e3:.3f}; "
-         f"{daemons['device_loaded'].get('e_rtt_p99_s', float('nan')) * 1e3:.3f} ms", "≤ 2 ms",
-         rtt_p99_all <= 2e-3),
+         f"{daemons['device_loaded'].get('e_rtt_p99_s', float('nan')) * 1e3:.3f} ms (a server "
+         f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms)",
+         "≤ 2 ms", rtt_p99_all <= 2e-3),
         ("Telemetry samples lost, all four daemon runs", f"{lost_all}", "0", lost_all == 0),
         ("Daemon RSS with mlockall in effect (host, idle)", f"{g1['VmRSS_kB'] / 1024:.1f} MiB "
          f"(locked resident {g1['Locked_kB'] / 1024:.1f} MiB)", "≤ 150 MiB",
@@ -643,7 +732,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         "",
         "## Timing, idle and under load (the daemon, once each)",
         "",
-        f"The loop runs on CPU {LOOP_CPU} (rt.cpu) at SCHED_FIFO 80. *Load*: a CPU-bound process "
+        f"The loop runs on CPU {LOOP_CPU} (rt.cpu) at SCHED_FIFO 80, spin margin "
+        f"{m['loop_config']['spin_margin_s'] * US:g} µs, housekeeping every "
+        f"{m['loop_config']['poll_every_ticks']} ticks. *Load*: a CPU-bound process "
         f"on each other CPU ({[c for c in CPUS if c != LOOP_CPU]}), and 4 command clients "
         "(bursts of 20 `status` requests, reconnecting each burst) plus 2 telemetry "
         "subscribers (reconnecting every 2 s) on the daemon's ipc endpoints. The device clock "
@@ -661,27 +752,46 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
             L.append(_lat_row(name, d))
         elif d:
             L.append(f"| {name} | {d.get('error', 'failed')} | | | | | | |")
+    L += _steps_table(daemons)
     L += ["", "The floor: the bare paced loop (`gripperd latency-test`: HostClock.wait alone, no "
-          "tick, no sockets) with the daemon's hardening on the same CPU:", "",
-          "| run | missed deadlines | lateness p50 / p99 / p99.9 / max |", "|---|---|---|"]
+          "tick, no sockets) with the daemon's hardening on the same CPU, idle at the configured "
+          "spin margin and loaded at each of a range (the loop thread's CPU use against RT "
+          "throttling's 95 %: below the margin it sleeps, within it it spins):", "",
+          "| run | missed deadlines | lateness p50 / p99 / p99.9 / max | loop thread CPU |",
+          "|---|---|---|---|"]
     for key, f in floors.items():
+        if key in ("loaded", "rtt"):  # the configured margin's row, also under its margin
+            continue
         if "error" in f:
-            L.append(f"| {key} | {f['error']} | |")
+            L.append(f"| {key} | {f['error']} | | |")
             continue
         la = f["lateness"]
-        L.append(f"| {key} (spin margin {f['spin_margin_s'] * US:g} µs) | {f['missed']} of "
+        cpu = f.get("kernel_counts", {}).get("cpu_pct", float("nan"))
+        L.append(f"| {key.split(',')[0]} (spin margin {f['spin_margin_s'] * US:g} µs) | "
+                 f"{f['missed']} of "
                  f"{f['deadlines']} ({100 * f['late_tick_rate']:.3f} %) | {fmt_us(la['p50_s'])} / "
-                 f"{fmt_us(la['p99_s'])} / {fmt_us(la['p999_s'])} / {fmt_us(la['max_s'])} |")
+                 f"{fmt_us(la['p99_s'])} / {fmt_us(la['p999_s'])} / {fmt_us(la['max_s'])} | "
+                 f"{cpu:.0f} % |")
+    rf = floors.get("rtt") or {}
+    if "p50_s" in rf:
+        L += ["", f"The round trip's floor: {rf['requests']} `status` requests paced as the "
+              "daemon's, under the same load (CPU hogs, burst clients on its endpoints), to a "
+              "server that answers each at once with a reply of the same size (`bench/load.py "
+              "echo`: SCHED_FIFO 80 on the loop's CPU, libzmq's I/O threads at SCHED_FIFO 10 on "
+              f"the others): p50 / p99 / max {rf['p50_s'] * 1e3:.3f} / {rf['p99_s'] * 1e3:.3f} / "
+              f"{rf['max_s'] * 1e3:.2f} ms. What is above it is the daemon's."]
+    elif rf:
+        L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
           "daemon's `d` window; the bare loop's middle half):", "",
           f"| run | involuntary / voluntary context switches | minor / major page faults | "
-          f"interrupts/s on CPU {LOOP_CPU} | steal on CPU {LOOP_CPU} | |",
-          "|---|---|---|---|---|---|"]
+          f"loop thread CPU | interrupts/s on CPU {LOOP_CPU} | steal on CPU {LOOP_CPU} | |",
+          "|---|---|---|---|---|---|---|"]
     for key, d in daemons.items():
         if "d_kernel" in d:
             L.append(_kernel_row(key, d["d_kernel"], f"{d['d_kernel']['seconds']:.0f} s"))
     for key, f in floors.items():
-        if "kernel_counts" in f:
+        if "kernel_counts" in f and key != "loaded":
             L.append(_kernel_row(f"bare loop, {key}", f["kernel_counts"],
                                  f"{f['kernel_counts']['seconds']:.0f} s"))
     L += ["", "## Footprint", "",
@@ -743,10 +853,19 @@ def main() -> int:
             emu[blk] = {"error": f"{type(exc).__name__}: {exc}"}
     floor_s = 3.0 if quick else 8.0
     floors = {}
-    for name, loaded, margin in (("idle", False, None), ("loaded", True, None),
-                                 ("loaded, spin margin 40 µs", True, 40e-6)):
+    margin0 = m["loop_config"]["spin_margin_s"]
+    sweep = sorted(set(SPIN_MARGINS_S) | {margin0})
+    for name, loaded, margin in [("idle", False, None)] + [
+            (f"loaded, margin {x * US:g} µs", True, x) for x in ((margin0,) if quick else sweep)]:
         log(f"(i) the bare paced loop, {name} ...")
         floors[name] = latency_floor(floor_s, loaded, margin)
+        if loaded and margin == margin0:
+            floors["loaded"] = floors[name]  # the configured margin: the acceptance's floor
+    log("(e) the round trip's floor: a server that answers at once, loaded ...")
+    try:
+        floors["rtt"] = rtt_floor(100 if quick else 1000)
+    except Exception as exc:
+        floors["rtt"] = {"error": f"{type(exc).__name__}: {exc}"}
     daemons = {}
     quiet, total = (2.0, 5.0) if quick else (10.0, 62.0)
     short_q, short_t = (2.0, 5.0) if quick else (8.0, 16.0)

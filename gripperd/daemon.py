@@ -21,9 +21,10 @@ before Python sees it (``ZMQ_MAXMSGSIZE``), nesting is refused before the JSON p
 client (ROUTER identity) has a token-bucket rate (``rate_limited`` beyond it), status and stats
 are O(1) (the histograms' quantiles are refreshed a few bins per chunk boundary, never scanned
 for a reply), constant replies (describe, version, limits) are encoded once, and log lines a
-client can cause are rate limited.  Telemetry blocks leave from the engine's hand-off with a
-copying, non-blocking single-frame send.  libzmq's own I/O threads are created before the loop
-thread is made real-time, so they keep the normal policy.
+client can cause are rate limited.  Telemetry blocks are queued by the engine's hand-off (the
+tick only queues) and leave between chunks with a copying, non-blocking single-frame send.
+libzmq's own I/O threads are created before the loop thread is made real-time, at their own
+policy (``rt.io_priority``).
 
 When the device clock waits for a DAQ that sends nothing, the driver calls back every few
 milliseconds (``Rig.on_wait``): the daemon then pings the systemd watchdog and serves commands
@@ -91,7 +92,15 @@ from gripperd.telemetry import BASE_FIELDS, field_names
 
 LOOPBACK = {"127.0.0.1", "localhost", "::1", "[::1]"}
 REFRESH_BINS = 128
-"""Histogram bins scanned per chunk boundary for the cached quantiles (~6 us)."""
+"""Histogram bins scanned per refresh for the cached quantiles (~6 us)."""
+BUSY_CHUNK_TICKS = 2
+"""The chunk while clients are active (a request in the last ACTIVE_TICKS) or work is queued:
+a boundary, and its slack, every other tick."""
+ACTIVE_TICKS = 200
+"""Clients count as active this long (10 ms) after the last request."""
+REFRESH_TICKS = 10
+"""A quantile refresh at most once per this many ticks (a pass over the loop's histograms in
+~0.1 s of loop time)."""
 CONSTANT_REPLIES = ("describe", "version", "limits")
 """Queries whose payload never changes while the daemon runs: encoded once."""
 SLACK_GUARD_NS = 3_000
@@ -100,6 +109,9 @@ the estimates' error)."""
 STEP_HISTORY = 8
 """A step's estimate: the second longest of its last STEP_HISTORY costs (one preemption in a
 step does not lock it out of the slack for long)."""
+STEP_RETRY = 0.97
+"""Each boundary a step waits, its estimate shrinks by this factor (until it runs and is
+measured again): a step that once ran long, cold, is tried again."""
 STATUS_MAX_AGE_S = 1e-3
 """A status reply carries the status JSON built at a chunk boundary at most this long ago (of
 loop time); any other command (or a refusal) makes the next reply build it afresh."""
@@ -108,6 +120,9 @@ _STATUS_REQUEST = re.compile(rb'\{"v": 1, "id": (0|-?[1-9][0-9]{0,17}), "cmd": "
 without the validator (a test holds the replies equal to the validated path's)."""
 UNLIMITED_NS = 1 << 62
 """The end of the slack without a host clock: every due step runs."""
+TELEMETRY_QUEUE = 64
+"""Telemetry blocks waiting to be sent (0.64 s at 20 kHz and 200 rows); beyond, a block is
+dropped and counted."""
 LOG_QUEUE = 512
 """Log lines the daemon queues for rendering between ticks; beyond, they are counted as
 suppressed."""
@@ -181,25 +196,30 @@ class Counters:
     telemetry_subscribers: int = 0  # connected now (the PUB socket's monitor events)
     status_sent: int = 0
     log_lines_suppressed: int = 0
+    boundaries: int = 0  # chunk boundaries: the work between chunks of ticks, so many times
     # chunk boundaries whose work ended after the next tick's deadline (that tick was delayed)
     housekeeping_overruns: int = 0
+    # of them, those whose work made the next tick late (more than a period past its deadline)
+    housekeeping_late_ticks: int = 0
 
 
 class Step:
     """One piece of the work between two chunks of ticks: the histogram of its cost when it ran
     and the estimate the scheduler fits into the slack (``est_ns``: the second longest of its
-    last ``STEP_HISTORY`` costs).  ``deferred``: boundaries it waited for lack of slack;
-    ``forced``: runs without the slack, after ``max_wait`` boundaries of waiting."""
+    last ``STEP_HISTORY`` costs, less ``STEP_RETRY`` for each boundary it has waited since).
+    ``deferred``: boundaries it waited for lack of slack; ``forced``: runs without the slack,
+    after ``max_wait`` boundaries of waiting."""
 
-    __slots__ = ("name", "cost", "recent", "_i", "est_ns", "max_wait", "waiting", "deferred",
-                 "forced")
+    __slots__ = ("name", "cost", "recent", "_i", "est_ns", "_base_ns", "_retry", "max_wait",
+                 "waiting", "deferred", "forced")
 
     def __init__(self, name: str, max_wait: int, est_ns: int = 10_000):
         self.name = name
         self.cost = Histogram(bin_ns=250, bins=4000)
         self.recent = [est_ns] * STEP_HISTORY
         self._i = 0
-        self.est_ns = est_ns
+        self.est_ns = self._base_ns = est_ns
+        self._retry = 1.0
         self.max_wait = max_wait
         self.waiting = 0
         self.deferred = 0
@@ -212,7 +232,15 @@ class Step:
             r[:] = [ns] * STEP_HISTORY
         r[self._i] = ns
         self._i = (self._i + 1) % STEP_HISTORY
-        self.est_ns = sorted(r)[-2]
+        self.est_ns = self._base_ns = sorted(r)[-2]
+        self._retry = 1.0
+
+    def wait(self) -> None:
+        """One more boundary without the slack for it."""
+        self.waiting += 1
+        self.deferred += 1
+        self._retry *= STEP_RETRY
+        self.est_ns = int(self._base_ns * self._retry)
 
     def summary(self) -> dict[str, float | int]:
         return self.cost.cached_summary() | {"deferred": self.deferred, "forced": self.forced,
@@ -288,14 +316,20 @@ class Daemon:
         self.sup: Supervisor = self.engine.sup
         self.compute = Histogram(bin_ns=250, bins=4000)
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
+        # how far past the next deadline the work of the boundaries that overran it went
+        self.overrun = Histogram(bin_ns=250, bins=4000)
         # the time source of the slack (the host clock's: a test's simulated time)
         self._now = clock._now if clock is not None else time.monotonic_ns
-        self._boundary = 0  # chunk boundaries so far (the status reply's cache key)
-        self._status_cache: tuple[int, bytes] | None = None  # (boundary, status JSON)
+        self._status_cache: tuple[int, bytes] | None = None  # (tick, status JSON)
         self._held: list[bytes] | None = None  # a request received that did not fit the slack
+        self._forced = False  # a step ran without the slack at this boundary
         self._log_queue: deque[tuple[str, str, dict[str, Any]]] = deque()
+        self._tlm_queue: deque[np.ndarray] = deque()
+        self._tlm_frame: bytes | None = None  # framed, to be sent
         self.steps: dict[str, Step] = {s.name: s for s in (
-            Step("commands", max_wait=3), Step("status", max_wait=1 << 30),
+            Step("telemetry_frame", max_wait=4), Step("telemetry_send", max_wait=4),
+            Step("commands", max_wait=3),
+            Step("status", max_wait=1 << 30),
             Step("status_topic", max_wait=20),
             Step("log", max_wait=20), Step("checks", max_wait=200),
             Step("subscribers", max_wait=200), Step("quantiles", max_wait=2000))}
@@ -314,8 +348,11 @@ class Daemon:
         self._hists: list[Histogram] = [self.compute, self.housekeeping]
         if clock is not None:
             self._hists.append(clock.lateness)
-        self._hists += [st.cost for st in self.steps.values()]
+        self._loop_hists = len(self._hists)  # the loop's own: refreshed every other time
+        self._hists += [st.cost for st in self.steps.values()] + [self.overrun]
         self._refresh_i = 0
+        self._refresh_j = self._loop_hists
+        self._refresh_turn = False
         self.stalled_s = 0.0  # how long the device clock has been waiting for a sample
         self._link_prev: tuple[float, int, int] | None = None  # (t, ticks, lost samples)
         self.link_loss = 0.0  # lost fraction of the last LINK_WINDOW_S
@@ -328,8 +365,7 @@ class Daemon:
         self._warnings_src: list[str] | None = None
         self._warnings_json = "[]"
         self._clock_name = "host" if clock is not None else cfg.loop.clock
-        self._status_max_age = int(STATUS_MAX_AGE_S * cfg.loop.rate_Hz
-                                   / cfg.api.poll_every_ticks)  # in chunk boundaries
+        self._status_max_age = int(STATUS_MAX_AGE_S * cfg.loop.rate_Hz)  # in ticks
         self.cmd_endpoint = cfg.api.command_endpoint or default_command_endpoint()
         self.tlm_endpoint = cfg.api.telemetry_endpoint or default_telemetry_endpoint()
         api = cfg.api
@@ -425,8 +461,22 @@ class Daemon:
             os.chmod(path, self.cfg.api.ipc_mode)
 
     def _publish_block(self, block: np.ndarray) -> None:
+        """The engine's telemetry sink, called inside a tick: the block (a copy already) is
+        only queued; ``_send_telemetry`` encodes and sends it between chunks, in the slack."""
+        if len(self._tlm_queue) >= TELEMETRY_QUEUE:
+            self.counters.telemetry_dropped += 1
+            return
+        self._tlm_queue.append(block)
+
+    def _frame_telemetry(self) -> None:
+        """The oldest queued block into its frame (the first of two pieces of work)."""
+        self._tlm_frame = encode_telemetry(self._tlm_queue.popleft())
+
+    def _send_telemetry(self) -> None:
+        """The frame out (the second piece): a copying, non-blocking single-frame send."""
+        frame, self._tlm_frame = self._tlm_frame, None
         try:
-            self.pub.send(encode_telemetry(block), zmq.NOBLOCK, copy=True)
+            self.pub.send(frame, zmq.NOBLOCK, copy=True)
             self.counters.telemetry_blocks += 1
         except zmq.Again:
             self.counters.telemetry_dropped += 1
@@ -496,16 +546,17 @@ class Daemon:
 
     def _fits(self, step: Step, end_ns: int, must: bool = False) -> bool:
         """Whether ``step`` runs now: its estimate fits before ``end_ns``, or it has waited
-        ``max_wait`` boundaries already or ``must`` run (then it runs anyway: ``forced``)."""
+        ``max_wait`` boundaries already or ``must`` run (then it runs anyway: ``forced``, one
+        step per boundary: the others wait on, so no two overrun one tick together)."""
         if self._now() + step.est_ns <= end_ns:
             step.waiting = 0
             return True
-        if must or step.waiting >= step.max_wait:
+        if (must or step.waiting >= step.max_wait) and not self._forced:
+            self._forced = True
             step.waiting = 0
             step.forced += 1
             return True
-        step.waiting += 1
-        step.deferred += 1
+        step.wait()
         return False
 
     def _log_later(self, level: str, event: str, **kw: Any) -> None:
@@ -709,6 +760,7 @@ class Daemon:
             # each step of the work between chunks: its cost when it ran, the boundaries it
             # waited for the slack, the runs it was forced into
             "housekeeping_steps": {name: st.summary() for name, st in self.steps.items()},
+            "housekeeping_overrun": self.overrun.cached_summary(),
         }
 
     def _status_json_exact(self, status: dict[str, Any]) -> bytes:
@@ -762,17 +814,22 @@ class Daemon:
             self._warnings_json = json.dumps(self.warnings)
         return (head + self._warnings_json + ', "link_loss": ' + link).encode() + tail
 
+    def _status_age(self) -> int:
+        """Ticks since the status JSON was built (a large number: none valid)."""
+        cached = self._status_cache
+        return 1 << 30 if cached is None else self.engine.ticks - cached[0]
+
     def _status_body(self) -> bytes:
         """The status JSON a reply carries: the one built at most ``STATUS_MAX_AGE_S`` ago
         (at a chunk boundary) unless a command was served since, else built now."""
         cached = self._status_cache
-        if cached is None or self._boundary - cached[0] > self._status_max_age:
+        if cached is None or self.engine.ticks - cached[0] > self._status_max_age:
             return self._build_status()
         return cached[1]
 
     def _build_status(self) -> bytes:
         body = self._status_json()
-        self._status_cache = (self._boundary, body)
+        self._status_cache = (self.engine.ticks, body)
         return body
 
     def _encode_status_fast(self) -> bytes:
@@ -792,16 +849,23 @@ class Daemon:
             h.reset()
         for st in self.steps.values():
             st.reset()
-        self.counters.housekeeping_overruns = 0
+        c = self.counters
+        c.boundaries = c.housekeeping_overruns = c.housekeeping_late_ticks = 0
         if self.clock is not None:
             self.clock.missed = 0
         self.engine.late_ticks = 0
 
     def _refresh_quantiles(self) -> None:
-        """A few bins of one histogram's quantile scan (round robin): bounded work."""
-        hists = self._hists
-        if hists[self._refresh_i].refresh(REFRESH_BINS):
-            self._refresh_i = (self._refresh_i + 1) % len(hists)
+        """A few bins of one histogram's quantile scan (round robin): bounded work.  The loop's
+        histograms (compute, housekeeping, lateness: status reports them) take every other
+        turn, the steps' the others."""
+        hists, k = self._hists, self._loop_hists
+        self._refresh_turn = turn = not self._refresh_turn
+        if turn or len(hists) == k:
+            if hists[self._refresh_i].refresh(REFRESH_BINS):
+                self._refresh_i = (self._refresh_i + 1) % k
+        elif hists[self._refresh_j].refresh(REFRESH_BINS):
+            self._refresh_j = k + (self._refresh_j + 1 - k) % (len(hists) - k)
 
     def _check_link(self) -> None:
         """The DAQ link's lost-sample fraction over the last LINK_WINDOW_S (the DAQ_LINK
@@ -904,8 +968,10 @@ class Daemon:
                                 if not v.startswith("ok")})
         for warning in self.warnings:
             self.log.warning("sensor not calibrated", detail=warning)
-        engine, chunk = self.engine, cfg.api.poll_every_ticks
-        status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz / chunk))
+        engine, idle_chunk = self.engine, cfg.api.poll_every_ticks
+        busy_chunk = min(idle_chunk, BUSY_CHUNK_TICKS)
+        chunk = idle_chunk
+        status_every = max(1, round(cfg.loop.rate_Hz / cfg.api.status_rate_Hz))  # ticks
         deadline = None if max_seconds is None else time.monotonic() + max_seconds
         now = self._now
         clock = self.clock
@@ -914,7 +980,9 @@ class Daemon:
         steps = self.steps
         s_status, s_log, s_checks = steps["status_topic"], steps["log"], steps["checks"]
         s_subs, s_quant, s_build = steps["subscribers"], steps["quantiles"], steps["status"]
-        status_due = checks_due = 1  # the boundary at which each periodic step is due next
+        s_tlm, s_tlm_send = steps["telemetry_frame"], steps["telemetry_send"]
+        status_due = checks_due = quant_due = 0  # the tick each periodic step is due at
+        active_until = 0  # the tick until which clients count as active (BUSY_CHUNK_TICKS)
         stopping_since: float | None = None
         # everything is allocated by now: freeze it and stop the collector, so that no collection
         # pause ever lands in the loop (a full collection here takes ~50 ms)
@@ -932,55 +1000,81 @@ class Daemon:
                 end = self._slack_end()
                 self.stalled_s = 0.0
                 chunks += 1
-                self._boundary += 1
+                self.counters.boundaries += 1
+                self._forced = False
+                tick = engine.ticks
                 if chunks == 1:  # the loop runs: READY=1, before the first watchdog ping
                     notifier.ready(self._notify_status())
                 # the watchdog is pinged by the loop itself: a stalled loop stops the pings
                 notifier.watchdog_if_due(t0)
+                # telemetry first (a subscriber's data must not wait behind the clients), in
+                # two pieces: the frame, then the send
+                if self._tlm_frame is not None:
+                    if self._fits(s_tlm_send, end):
+                        t = now()
+                        self._send_telemetry()
+                        s_tlm_send.record(now() - t)
+                elif self._tlm_queue and self._fits(s_tlm, end):
+                    t = now()
+                    self._frame_telemetry()
+                    s_tlm.record(now() - t)
                 commands, monitor = self._poll()
-                topic_due = chunks >= status_due
-                if commands or topic_due:
-                    # the status JSON of the replies and the topic, a step of its own: built
-                    # when it fits, else the last one serves while it is STATUS_MAX_AGE_S old
-                    cached = self._status_cache
-                    if cached is None or cached[0] != self._boundary:
-                        stale = cached is None or (self._boundary - cached[0]
-                                                   >= self._status_max_age)
-                        if self._fits(s_build, end, must=stale):
-                            t = now()
-                            self._build_status()
-                            s_build.record(now() - t)
-                if commands:
-                    self._serve_commands(end)
+                topic_due = tick >= status_due
+                # the status JSON of the replies and the topic, a step of its own: renewed in
+                # the slack once half its age is up, built regardless once it is too old
+                need = commands or topic_due
+                if need and self._status_age() > self._status_max_age and self._fits(
+                        s_build, end, must=True):
+                    t = now()
+                    self._build_status()
+                    s_build.record(now() - t)
+                if commands and self._status_age() <= self._status_max_age:
+                    self._serve_commands(end)  # (else they wait: a reply would build it here)
                 # the status topic: status_rate_Hz, each one as soon as the slack allows
-                if topic_due and self._fits(s_status, end):
+                if (topic_due and self._status_age() <= self._status_max_age
+                        and self._fits(s_status, end)):
                     t = now()
                     with contextlib.suppress(zmq.Again):
                         self.pub.send(self._encode_status_fast(), zmq.NOBLOCK)
                         self.counters.status_sent += 1
                     s_status.record(now() - t)
                     status_due += status_every
-                    if status_due <= chunks:  # far behind (a stall): no burst to catch up
-                        status_due = chunks + 1
+                    if status_due <= tick:  # far behind (a stall): no burst to catch up
+                        status_due = tick + 1
+                if (need and self._status_age() >= self._status_max_age // 2
+                        and self._fits(s_build, end)):
+                    t = now()
+                    self._build_status()
+                    s_build.record(now() - t)
                 if (self._log_queue or self.sup.events) and self._fits(s_log, end):
                     t = now()
                     self._render_log()
                     s_log.record(now() - t)
-                if chunks >= checks_due and self._fits(s_checks, end):
+                if tick >= checks_due and self._fits(s_checks, end):
                     t = now()
                     self._check_link()
                     self._check_abuse()
                     self._housekeep_logs()
                     s_checks.record(now() - t)
-                    checks_due = chunks + status_every
+                    checks_due = tick + status_every
                 if monitor and self._fits(s_subs, end):
                     t = now()
                     self._count_subscribers(limit=1)
                     s_subs.record(now() - t)
-                if self._fits(s_quant, end):  # what slack is left: the quantiles
+                # what slack is left: the quantiles, a few bins per REFRESH_TICKS of loop time
+                if tick >= quant_due and self._fits(s_quant, end):
                     t = now()
                     self._refresh_quantiles()
                     s_quant.record(now() - t)
+                    quant_due = tick + REFRESH_TICKS
+                # the next chunk: short while clients are active or work waits, so requests
+                # get many boundaries' slack; poll_every_ticks when all is quiet
+                if commands:
+                    active_until = tick + ACTIVE_TICKS
+                busy = (tick < active_until or self._held is not None or bool(self._tlm_queue)
+                        or self._tlm_frame is not None or bool(self._log_queue)
+                        or bool(self.sup.events))
+                chunk = busy_chunk if busy else idle_chunk
                 if deadline is not None and time.monotonic() >= deadline:
                     self.stop_requested = True
                 if self.stop_requested:
@@ -996,7 +1090,13 @@ class Daemon:
                 t1 = now()
                 self.housekeeping.add(t1 - t0)
                 if clock is not None and t1 > clock.next_deadline_ns():
+                    # the part of the next tick's lateness this work added (a tick that ended
+                    # late already brought the rest)
+                    due = clock.next_deadline_ns()
                     self.counters.housekeeping_overruns += 1
+                    self.overrun.add(t1 - max(t0, due))
+                    if t1 - due > clock.period_ns >= t0 - due:  # made the next tick late
+                        self.counters.housekeeping_late_ticks += 1
         finally:
             self.shutdown()
         return 0
@@ -1010,6 +1110,10 @@ class Daemon:
             self.rig.close()
         with contextlib.suppress(Exception):
             self.engine.flush()
+        while self._tlm_frame is not None or self._tlm_queue:  # the last blocks out
+            if self._tlm_frame is None:
+                self._frame_telemetry()
+            self._send_telemetry()
         self._render_log(limit=len(self.sup.events) + len(self._log_queue))
         self._next_log_summary = 0.0
         self._housekeep_logs()

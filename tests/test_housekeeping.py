@@ -89,13 +89,33 @@ def test_fits_defers_then_forces_after_max_wait(tmp_path: Path) -> None:
         d._now = lambda: t[0]
         st = Step("x", max_wait=2, est_ns=10_000)
         assert d._fits(st, end_ns=t[0] + 10_000)  # fits exactly
-        assert not d._fits(st, end_ns=t[0] + 9_999)
-        assert not d._fits(st, end_ns=t[0] + 9_999)
-        assert d._fits(st, end_ns=t[0] + 9_999)  # waited max_wait boundaries: runs anyway
+        assert not d._fits(st, end_ns=t[0] + 5_000)
+        assert not d._fits(st, end_ns=t[0] + 5_000)
+        assert d._fits(st, end_ns=t[0] + 5_000)  # waited max_wait boundaries: runs anyway
         assert (st.deferred, st.forced) == (2, 1)
-        assert d._fits(st, end_ns=0, must=True) and st.forced == 2
+        other = Step("y", max_wait=0, est_ns=10_000)
+        assert not d._fits(other, end_ns=0, must=True)  # one forced step per boundary
+        d._forced = False  # the next boundary
+        assert d._fits(other, end_ns=0, must=True) and other.forced == 1
     finally:
         d.shutdown()
+
+
+def test_a_waiting_step_is_tried_again() -> None:
+    """Each boundary a step waits shrinks its estimate a little: one that ran long once (cold)
+    gets another try; its next cost sets the estimate again."""
+    st = Step("x", max_wait=10_000)
+    st.record(40_000)
+    waits = 0
+    while st.est_ns > 25_000:
+        st.wait()
+        waits += 1
+    assert 10 <= waits <= 20
+    st.record(8_000)
+    assert st.est_ns == 40_000  # one cheap run: the second longest of the last 8 still 40 us
+    for _ in range(7):
+        st.record(8_000)
+    assert st.est_ns == 8_000
 
 
 def test_a_request_that_does_not_fit_is_held_and_served_first(tmp_path: Path) -> None:
@@ -252,5 +272,23 @@ def test_command_log_lines_are_rendered_between_ticks(tmp_path: Path) -> None:
             pass
         assert lines[0][0] == "command" and lines[0][1]["cmd"] == "grip"
         assert any(e == "state" for e, _ in lines[1:])  # then the supervisor's events
+    finally:
+        d.shutdown()
+
+
+def test_the_loops_histograms_take_every_other_refresh(tmp_path: Path) -> None:
+    """Status reports compute, housekeeping and lateness: their quantiles come round twice as
+    often as the steps' (each refresh scans a few bins of one histogram)."""
+    d = _daemon(tmp_path, clock="host")
+    try:
+        for h in d._hists:
+            h.add(1000)
+        for _ in range(4000):
+            d._refresh_quantiles()
+        loop = [h.passes for h in d._hists[:d._loop_hists]]
+        steps = [h.passes for h in d._hists[d._loop_hists:]]
+        assert len(loop) == 3 and len(steps) == len(d.steps) + 1  # and the overruns
+        assert min(loop) >= 1 and min(steps) >= 1
+        assert min(loop) > max(steps)
     finally:
         d.shutdown()
