@@ -616,12 +616,22 @@ def test_gripperctl_retune_identifies_and_loads(served: Served,
                                                 capsys: pytest.CaptureFixture[str],
                                                 tmp_path: Path) -> None:
     """The whole procedure on the design-model plant: identify (grip, steps, release), adopt,
-    compare, load; the identified model is eq 17 within the fit's errors."""
-    before = served.ticks()
-    served.after_interval(before)
+    compare, load; the identified model is eq 17 within the fit's errors.  The daemon's sim
+    clock runs free of the client, so each run steps at other ticks: about one run in five,
+    the fit's own whiteness check refuses (Ljung-Box p ~ 0.001 at 38 000 samples); then
+    nothing may have been loaded, and the procedure is run again (at most three times)."""
     out = tmp_path / "identified.toml"
-    assert served.ctl("retune", "--yes", "--json", "--out", str(out)) == ctl.EXIT_OK
-    s = json.loads(capsys.readouterr().out)
+    for _ in range(3):
+        served.after_interval(served.ticks())
+        rc = served.ctl("retune", "--yes", "--json", "--out", str(out))
+        s = json.loads(capsys.readouterr().out)
+        if rc == ctl.EXIT_OK:
+            break
+        failed = s["identification"]["failed_checks"]
+        assert s["loaded"] is False and failed and "not white" in " ".join(failed)
+        assert served.client.request("status")["model"] == "configured"
+        served.wait_state("IDLE")
+    assert rc == ctl.EXIT_OK
     assert s["loaded"] is True and s["identification"]["trustworthy"] is True
     assert s["proposal"] == str(out) and out.exists()
     old, new = s["compare"]["old"], s["compare"]["new"]
