@@ -18,6 +18,7 @@ from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq import SerialDaq
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import Opcode
+from gripperd.drivers.hal import DriverError
 from gripperd.drivers.hwconfig import DaqParams
 from tests.conftest import ROOT
 
@@ -53,11 +54,24 @@ def test_the_cross_built_core_talks_to_the_host_driver(qemu_port):
     p = DaqParams(port=qemu_port, block_samples=20, output_delay_samples=8, watchdog_ms=100,
                   delay_measure_samples=400, stall_timeout_s=1.0, command_timeout_s=3.0)
     daq = SerialDaq(p, hv_max_V=100.0, gain_V_per_V=20.0, adc_range_V=(0.0, 5.0))
-    d = daq.connect()  # identify, configure, limits, start, the delay from the echo
+    # connect()'s steps one by one: identify, configure, limits, start, the delay from the echo
+    daq.open()
+    daq.identify()
+    daq.reset_device()
+    daq.configure()
+    daq.set_limits()
+    daq.start_stream()
     info = daq.info
     assert info.name == "gripperd-qemu" and info.sample_rate_Hz == 20000
     assert info.adc_ranges_V == ((0.0, 5.0), (0.0, 10.0)) and info.dac_range_V == (0.0, 10.0)
-    # the emulated UART is slow, so outputs arrive late: the echo still says by how much
+    # the emulated UART is slower than the stream, so outputs arrive late by varying amounts:
+    # the echo says by how much, and the host refuses such a delay (no value most outputs saw)
+    # unless they happened to agree
+    try:
+        d = daq.measure_delay()
+    except DriverError as exc:
+        assert "most outputs reached the DAQ late" in str(exc)
+        d = daq.stats.delay_min_samples
     assert d >= 8 and daq.stats.delay_min_samples >= 8
     assert daq.stats.decoder.crc_errors == 0 and daq.stats.lost_samples == 0
     daq.next_sample()
