@@ -422,7 +422,11 @@ def short_run(n: int, dev_n: int) -> dict:
     c = bench_math(n)
     cn = bench_numpy_tick(n, a)
     log("(h) the bench path ...")
-    h = devclock.bench_all(dev_n, emu_n=0, log=log) if dev_n else {}
+    try:
+        h = devclock.bench_all(dev_n, emu_n=0, log=log) if dev_n else {}
+    except Exception as exc:  # reported: the device-clock path is someone else's moving part
+        log(f"  failed: {type(exc).__name__}: {exc}")
+        h = {"error": f"{type(exc).__name__}: {exc}"}
     return {"a": a, "a_offset_free": af, "b": b, "c": c, "c_tick": cn, "h": h}
 
 
@@ -432,7 +436,7 @@ def short_key_figures(r: dict) -> dict[str, float]:
            "a_of_p50_s": r["a_offset_free"]["p50_s"], "b_ticks_per_s": r["b"]["ticks_per_s"],
            "c_ratio": r["c"]["ratio"], "c_tick_ratio_p50": r["c_tick"]["ratio_p50"]}
     h = r.get("h") or {}
-    if h:
+    if h and "error" not in h:
         null = h["null"]["tick"]
         out["h_null_p50_s"], out["h_null_p99_s"] = null["p50_s"], null["p99_s"]
         for blk, s in h["scripted"].items():
@@ -561,6 +565,73 @@ def _steps_table(daemons: dict) -> list[str]:
     return L
 
 
+def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
+    """(h): the bench path's section."""
+    nt = h0["null"]["tick"]
+    L: list[str] = [
+        "",
+        "## The bench path: the device-clock loop through the DAQ driver",
+        "",
+        "Whole tick = from one return of the clock's `wait` to the next (the refill of a block "
+        "— read, decode, OUTPUT frame, write — happens in the `wait` of the block's first "
+        "tick), config/rig.toml's design (8 delay states) on both sides. *Per block* = a "
+        "block's ticks summed / block size: what one tick costs with the block's work shared "
+        "out, the figure the loop's budget sees. The null-rig tick (simulated-rig path without "
+        f"plant, same design, same instrumentation): p50 {fmt_us(nt['p50_s'])}, p99 "
+        f"{fmt_us(nt['p99_s'])} (median over repeats: {sp(sprd, 'h_null_p50_s')} / "
+        f"{sp(sprd, 'h_null_p99_s')} µs). Instrumentation: "
+        f"{h0['null']['instrumentation_s'] * US:.2f} µs a tick on both sides.",
+        "",
+        "Scripted link (in-process, pre-encoded DATA frames, OUTPUT frames swallowed): the "
+        "driver's own cost.",
+        "",
+        "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ratio to null, "
+        "per block p50 / p99 | per tick p50 / p99 | mean ratio |",
+        "|---|---|---|---|---|---|",
+    ]
+    for blk in h0["blocks"]:
+        L.append(f"| {blk} | {sp(sprd, f'h_{blk}_tick_p50_s')} / {sp(sprd, f'h_{blk}_tick_p99_s')}"
+                 f" / {sp(sprd, f'h_{blk}_tick_p999_s')} / {sp(sprd, f'h_{blk}_tick_max_s')} | "
+                 f"{sp(sprd, f'h_{blk}_block_p50_s')} / {sp(sprd, f'h_{blk}_block_p99_s')} | "
+                 f"{sp(sprd, f'h_{blk}_ratio_p50_s', 1)}× / "
+                 f"{sp(sprd, f'h_{blk}_ratio_p99_s', 1)}× | "
+                 f"{sp(sprd, f'h_{blk}_tickratio_p50_s', 1)}× / "
+                 f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× | "
+                 f"{sp(sprd, f'h_{blk}_mean_ratio', 1)}× |")
+    if h0.get("baseline"):
+        L += [
+            "",
+            f"Before/after the cheap data path, same run, same scripted link (the driver of "
+            f"commit {h0['baseline_rev']}: Python COBS, a `Frame` and lists per sample, a list "
+            "per output run), whole tick including the null-rig-equivalent work:",
+            "",
+            "| block | before: mean / per block p50 / p99 (µs) | after: mean (µs) | driver cost "
+            "per tick over the null rig, before → after (µs, mean) |",
+            "|---|---|---|---|",
+        ]
+        null_mean = h0["null"]["plain_mean_s"]
+        for blk in h0["blocks"]:
+            L.append(f"| {blk} | {sp(sprd, f'h_{blk}_before_mean_s')} / "
+                     f"{sp(sprd, f'h_{blk}_before_block_p50_s')} / "
+                     f"{sp(sprd, f'h_{blk}_before_block_p99_s')} | "
+                     f"{sp(sprd, f'h_{blk}_after_mean_s')} | "
+                     f"{(sprd[f'h_{blk}_before_mean_s']['median'] - null_mean) * US:.2f} → "
+                     f"{(sprd[f'h_{blk}_after_mean_s']['median'] - null_mean) * US:.2f} |")
+    L += ["", "Lockstep emulator over a pty (`gripperd emulate --lockstep`, its own process: "
+          "its plant, firmware core and pty I/O are in every tick), once:", "",
+          "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ticks/s | "
+          "lost / CRC errors |", "|---|---|---|---|---|"]
+    for blk, e in emu.items():
+        if "error" in e:
+            L.append(f"| {blk} | {e['error']} | | | |")
+            continue
+        t, bt = e["tick"], e["block_tick"]
+        L.append(f"| {blk} | {fmt_us(t['p50_s'])} / {fmt_us(t['p99_s'])} / {fmt_us(t['p999_s'])} /"
+                 f" {fmt_us(t['max_s'])} | {fmt_us(bt['p50_s'])} / {fmt_us(bt['p99_s'])} | "
+                 f"{e['ticks_per_s']:,.0f} | {e['lost_samples']} / {e['crc_errors']} |")
+    return L
+
+
 def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floors: dict,
            hard_in: dict, wall_s: float) -> str:
     r0 = runs[0]
@@ -579,14 +650,17 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
     rtt_p99_all = max(host_load["e_rtt_p99_s"], daemons["device_loaded"].get("e_rtt_p99_s", 0))
     lost_all = sum(d.get("f_lost", 0) for d in daemons.values())
     n_rep = len(runs)
+    h_ok = "h_4_ratio_p50_s" in sprd
     rows = [
         ("Bench path, scripted link, 4-sample blocks: whole tick incl. driver / null-rig tick, "
          "per block (p50; p99)", f"{sp(sprd, 'h_4_ratio_p50_s', 1, '{:.2f}')}×; "
          f"{sp(sprd, 'h_4_ratio_p99_s', 1, '{:.2f}')}×", "≤ 1.5×",
-         sprd["h_4_ratio_p50_s"]["median"] <= 1.5 and sprd["h_4_ratio_p99_s"]["median"] <= 1.5),
+         sprd["h_4_ratio_p50_s"]["median"] <= 1.5 and sprd["h_4_ratio_p99_s"]["median"] <= 1.5)
+        if h_ok else ("Bench path, scripted link, 4-sample blocks", f"failed: {h0.get('error')}",
+                      "≤ 1.5×", False),
         ("… the same per single tick (p50; p99: the refill tick, 1 in 4)",
          f"{sp(sprd, 'h_4_tickratio_p50_s', 1, '{:.2f}')}×; "
-         f"{sp(sprd, 'h_4_tickratio_p99_s', 1, '{:.2f}')}×", "—", None),
+         f"{sp(sprd, 'h_4_tickratio_p99_s', 1, '{:.2f}')}×" if h_ok else "-", "—", None),
         ("(a) simulated-rig tick compute p50, no plant", sp(sprd, "a_p50_s") + " µs", "≤ 5 µs",
          sprd["a_p50_s"]["median"] <= 5e-6),
         ("(a) … p99", sp(sprd, "a_p99_s") + " µs", "≤ 10 µs", sprd["a_p99_s"]["median"] <= 10e-6),
@@ -665,68 +739,11 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"{b_['real_time_factor']:.2f}× real time.",
     ]
     # ---- the bench path
-    nt = h0["null"]["tick"]
-    L += [
-        "",
-        "## The bench path: the device-clock loop through the DAQ driver",
-        "",
-        "Whole tick = from one return of the clock's `wait` to the next (the refill of a block "
-        "— read, decode, OUTPUT frame, write — happens in the `wait` of the block's first "
-        "tick), config/rig.toml's design (8 delay states) on both sides. *Per block* = a "
-        "block's ticks summed / block size: what one tick costs with the block's work shared "
-        "out, the figure the loop's budget sees. The null-rig tick (simulated-rig path without "
-        f"plant, same design, same instrumentation): p50 {fmt_us(nt['p50_s'])}, p99 "
-        f"{fmt_us(nt['p99_s'])} (median over repeats: {sp(sprd, 'h_null_p50_s')} / "
-        f"{sp(sprd, 'h_null_p99_s')} µs). Instrumentation: "
-        f"{h0['null']['instrumentation_s'] * US:.2f} µs a tick on both sides.",
-        "",
-        "Scripted link (in-process, pre-encoded DATA frames, OUTPUT frames swallowed): the "
-        "driver's own cost.",
-        "",
-        "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ratio to null, "
-        "per block p50 / p99 | per tick p50 / p99 | mean ratio |",
-        "|---|---|---|---|---|---|",
-    ]
-    for blk in h0["blocks"]:
-        L.append(f"| {blk} | {sp(sprd, f'h_{blk}_tick_p50_s')} / {sp(sprd, f'h_{blk}_tick_p99_s')}"
-                 f" / {sp(sprd, f'h_{blk}_tick_p999_s')} / {sp(sprd, f'h_{blk}_tick_max_s')} | "
-                 f"{sp(sprd, f'h_{blk}_block_p50_s')} / {sp(sprd, f'h_{blk}_block_p99_s')} | "
-                 f"{sp(sprd, f'h_{blk}_ratio_p50_s', 1)}× / "
-                 f"{sp(sprd, f'h_{blk}_ratio_p99_s', 1)}× | "
-                 f"{sp(sprd, f'h_{blk}_tickratio_p50_s', 1)}× / "
-                 f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× | "
-                 f"{sp(sprd, f'h_{blk}_mean_ratio', 1)}× |")
-    if h0.get("baseline"):
-        L += [
-            "",
-            f"Before/after the cheap data path, same run, same scripted link (the driver of "
-            f"commit {h0['baseline_rev']}: Python COBS, a `Frame` and lists per sample, a list "
-            "per output run), whole tick including the null-rig-equivalent work:",
-            "",
-            "| block | before: mean / per block p50 / p99 (µs) | after: mean (µs) | driver cost "
-            "per tick over the null rig, before → after (µs, mean) |",
-            "|---|---|---|---|",
-        ]
-        null_mean = h0["null"]["plain_mean_s"]
-        for blk in h0["blocks"]:
-            L.append(f"| {blk} | {sp(sprd, f'h_{blk}_before_mean_s')} / "
-                     f"{sp(sprd, f'h_{blk}_before_block_p50_s')} / "
-                     f"{sp(sprd, f'h_{blk}_before_block_p99_s')} | "
-                     f"{sp(sprd, f'h_{blk}_after_mean_s')} | "
-                     f"{(sprd[f'h_{blk}_before_mean_s']['median'] - null_mean) * US:.2f} → "
-                     f"{(sprd[f'h_{blk}_after_mean_s']['median'] - null_mean) * US:.2f} |")
-    L += ["", "Lockstep emulator over a pty (`gripperd emulate --lockstep`, its own process: "
-          "its plant, firmware core and pty I/O are in every tick), once:", "",
-          "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ticks/s | "
-          "lost / CRC errors |", "|---|---|---|---|---|"]
-    for blk, e in emu.items():
-        if "error" in e:
-            L.append(f"| {blk} | {e['error']} | | | |")
-            continue
-        t, bt = e["tick"], e["block_tick"]
-        L.append(f"| {blk} | {fmt_us(t['p50_s'])} / {fmt_us(t['p99_s'])} / {fmt_us(t['p999_s'])} /"
-                 f" {fmt_us(t['max_s'])} | {fmt_us(bt['p50_s'])} / {fmt_us(bt['p99_s'])} | "
-                 f"{e['ticks_per_s']:,.0f} | {e['lost_samples']} / {e['crc_errors']} |")
+    if h_ok:
+        L += _bench_path(h0, sprd, emu)
+    else:
+        L += ["", "## The bench path: the device-clock loop through the DAQ driver", "",
+              f"Not measured: {h0.get('error')}"]
     # ---- timing under load
     L += [
         "",
