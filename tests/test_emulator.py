@@ -37,6 +37,11 @@ def cfg():
     return load_config(RIG)
 
 
+# In real time an output must reach the device before its slot for the delay to be the
+# playout delay: blocks of 20 samples (1 ms) and a pty under load want some 3 ms of it
+REALTIME_DELAY = 60
+
+
 def daq_for(emu: DaqEmulator, hv_max_V: float = 200.0, **kw) -> SerialDaq:
     p = dict(port=emu.port, block_samples=4, output_delay_samples=0, watchdog_ms=500,
              delay_measure_samples=200, stall_timeout_s=0.5)
@@ -177,7 +182,8 @@ def test_corrupted_bytes_are_counted_and_survived(cfg):
 
 def test_stall_shows_as_lateness_then_as_a_driver_error(cfg):
     with DaqEmulator(cfg, lockstep=False, noise_profile="none") as emu:
-        daq = daq_for(emu, block_samples=20, stall_timeout_s=0.3)
+        daq = daq_for(emu, block_samples=20, stall_timeout_s=0.3,
+                      output_delay_samples=REALTIME_DELAY)
         daq.connect()
         rig = rig_for(daq)
         assert not rig.clock.lockstep
@@ -248,7 +254,8 @@ def test_saturated_sensor_is_visible_at_the_rail(cfg):
 
 def test_watchdog_drives_the_amplifier_input_to_zero_when_the_host_stops(cfg):
     with DaqEmulator(cfg, lockstep=False, noise_profile="none") as emu:
-        daq = daq_for(emu, block_samples=20, watchdog_ms=100)
+        daq = daq_for(emu, block_samples=20, watchdog_ms=100,
+                      output_delay_samples=REALTIME_DELAY)
         daq.connect()
         rig = rig_for(daq)
         rig.amplifier.enable()
