@@ -13,7 +13,8 @@ hypervisor); ``delta(a, b)``.
 ``python bench/load.py echo CMD TLM CPU``: the round trip's floor, a server that answers every
 request at once with a status-sized reply, hardened as the daemon's loop is (SCHED_FIFO 80 on
 CPU, libzmq's I/O threads at SCHED_FIFO 10 on the others) and blocking in ``poll`` between
-requests; TLM is a PUB socket that sends nothing (the load's subscribers connect to it).
+requests; on TLM it publishes telemetry blocks of the daemon's size and rate (200 rows of the
+default design's columns every 10 ms), so a client that subscribes has the same traffic.
 """
 
 from __future__ import annotations
@@ -210,9 +211,14 @@ def rt_throttling() -> dict[str, int]:
 
 def echo_main(cmd_ep: str, tlm_ep: str, cpu: int) -> int:
     """The round trip without the daemon's work (see the module docstring), until SIGTERM."""
+    import contextlib
     import json
 
+    import numpy as np
     import zmq
+
+    from gripperd.messages import encode_telemetry
+    from gripperd.telemetry import block_dtype
 
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
@@ -229,8 +235,18 @@ def echo_main(cmd_ep: str, tlm_ep: str, cpu: int) -> int:
     os.sched_setaffinity(0, {cpu})
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(80))
     body = json.dumps({"state": "GRIP", "pad": "x" * 1100}).encode()[1:]
+    rows = 200
+    block = np.zeros(rows, dtype=block_dtype(10))
+    seq, next_block = 0, time.monotonic()
     while not stop:
-        if not router.poll(100):
+        now = time.monotonic()
+        if now >= next_block:
+            block["seq"] = np.arange(seq, seq + rows)
+            seq += rows
+            next_block += 0.01
+            with contextlib.suppress(zmq.Again):
+                pub.send(encode_telemetry(block), zmq.NOBLOCK)
+        if not router.poll(max(0, int((next_block - time.monotonic()) * 1e3))):
             continue
         while True:
             try:

@@ -347,9 +347,10 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
 
 
 def rtt_floor(round_trips: int) -> dict:
-    """The round trip's floor: `status` requests paced as (e)'s against a server that answers
-    at once (bench/load.py echo: the daemon's hardening, no loop, no work), under the same load
-    (the CPU hogs and the burst clients, on the echo's endpoints)."""
+    """The round trip's floor: `status` requests paced as (e)'s, by a client that drains
+    telemetry meanwhile as (e)'s does, against a server that answers at once and publishes
+    telemetry of the daemon's size and rate (bench/load.py echo: the daemon's hardening, no
+    loop), under the same load (the CPU hogs and the burst clients, on the echo's endpoints)."""
     tmp = Path(tempfile.mkdtemp(prefix="gripperd-echo-"))
     cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
     proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "load.py"), "echo", cmd_ep,
@@ -357,6 +358,7 @@ def rtt_floor(round_trips: int) -> dict:
     try:
         _wait_path(tmp / "cmd.sock", proc, 10.0)
         client = Client(cmd_ep, timeout_s=5.0)
+        sub = TelemetrySubscriber(tlm_ep, rcvhwm=100_000)  # as (e)'s client: the same traffic
         rtt = []
         with loadgen.Load([c for c in CPUS if c != LOOP_CPU] or CPUS, cmd_ep, tlm_ep,
                           seconds=round_trips * RTT_INTERVAL_S + 10):
@@ -365,8 +367,10 @@ def rtt_floor(round_trips: int) -> dict:
                 t0 = time.perf_counter()
                 client.request("status")
                 rtt.append(time.perf_counter() - t0)
-                time.sleep(max(0.0, t0 + RTT_INTERVAL_S - time.perf_counter()))
+                while time.perf_counter() < t0 + RTT_INTERVAL_S:
+                    sub.recv(max(0.0, t0 + RTT_INTERVAL_S - time.perf_counter()))
         client.close()
+        sub.close()
     finally:
         devclock.stop_process(proc)
     a = np.array(rtt)
@@ -792,11 +796,13 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
     rf = floors.get("rtt") or {}
     if "p50_s" in rf:
         L += ["", f"The round trip's floor: {rf['requests']} `status` requests paced as the "
-              "daemon's, under the same load (CPU hogs, burst clients on its endpoints), to a "
-              "server that answers each at once with a reply of the same size (`bench/load.py "
-              "echo`: SCHED_FIFO 80 on the loop's CPU, libzmq's I/O threads at SCHED_FIFO 10 on "
-              f"the others): p50 / p99 / max {rf['p50_s'] * 1e3:.3f} / {rf['p99_s'] * 1e3:.3f} / "
-              f"{rf['max_s'] * 1e3:.2f} ms. What is above it is the daemon's."]
+              "daemon's, by a client that drains telemetry meanwhile as the daemon runs' does, "
+              "under the same load (CPU hogs, burst clients on its endpoints), to a server that "
+              "answers each at once with a reply of the same size and publishes telemetry of "
+              "the daemon's size and rate (`bench/load.py echo`: SCHED_FIFO 80 on the loop's "
+              "CPU, libzmq's I/O threads at SCHED_FIFO 10 on the others): p50 / p99 / max "
+              f"{rf['p50_s'] * 1e3:.3f} / {rf['p99_s'] * 1e3:.3f} / {rf['max_s'] * 1e3:.2f} ms. "
+              "What is above it is the daemon's."]
     elif rf:
         L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
