@@ -473,17 +473,28 @@ def identify(dv_V: np.ndarray, force_N: np.ndarray, rate_Hz: float, *,
     best = None
     best_theta = None
 
+    failures: list[str] = []
+
     def run(t0: np.ndarray) -> None:
         nonlocal best, best_theta
-        sol = scipy.optimize.least_squares(residual, _to_free(t0), method="lm", x_scale="jac",
-                                           xtol=1e-10, ftol=1e-12, gtol=1e-12, max_nfev=MAX_NFEV)
+        try:
+            sol = scipy.optimize.least_squares(residual, _to_free(t0), method="lm",
+                                               x_scale="jac", xtol=1e-10, ftol=1e-12,
+                                               gtol=1e-12, max_nfev=MAX_NFEV)
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            # a start from which a mode lost its resonance (a real pole pair: the modal form
+            # has no C for it) is no fit of this model; the other starts may still be
+            failures.append(f"{type(exc).__name__}: {exc}")
+            return
         if best is None or sol.cost < best.cost:
             best, best_theta = sol, _from_free(sol.x)
 
     for t0 in starts:
         run(t0)
-    assert best is not None and best_theta is not None
-    assert best is not None and best_theta is not None
+    if best is None or best_theta is None:
+        raise IdentificationError(
+            "no fit of the two-mode model: from every start a mode lost its resonance ("
+            + "; ".join(failures) + "): the response is not that of two lightly damped modes")
     theta = best_theta
     jac = best.jac / _free_derivative(best.x)  # d residual / d theta
     res = best.fun

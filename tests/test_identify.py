@@ -122,6 +122,20 @@ def test_proposal_toml_parses_and_keeps_the_fit(sim_cfg):
     assert "# source = test" in text and "residual std" in text
 
 
+def test_a_fit_that_degenerates_from_every_start_is_refused(sim_cfg, monkeypatch):
+    """A response with one resonance (the truth plant's in-phase mode) can drive the second mode
+    to a real pole pair, where the modal form has no C: every such start is dropped, and with
+    none left the fit is refused with the reason (it used to end in 'Singular matrix')."""
+    u, y, _ = _synthetic(sim_cfg, seed=2, reps=2)
+
+    def degenerate(*_a, **_k):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr("gripperd.identify.scipy.optimize.least_squares", degenerate)
+    with pytest.raises(IdentificationError, match="no fit of the two-mode model.*Singular"):
+        identify(u, y, 20_000.0, noise_std_N=SENSOR_NOISE_N)
+
+
 def test_bad_data_is_refused():
     with pytest.raises(IdentificationError, match="does not change"):
         identify(np.zeros(1000), np.random.default_rng(0).normal(size=1000), 20_000.0)
