@@ -1007,17 +1007,6 @@ class Daemon:
                     notifier.ready(self._notify_status())
                 # the watchdog is pinged by the loop itself: a stalled loop stops the pings
                 notifier.watchdog_if_due(t0)
-                # telemetry first (a subscriber's data must not wait behind the clients), in
-                # two pieces: the frame, then the send
-                if self._tlm_frame is not None:
-                    if self._fits(s_tlm_send, end):
-                        t = now()
-                        self._send_telemetry()
-                        s_tlm_send.record(now() - t)
-                elif self._tlm_queue and self._fits(s_tlm, end):
-                    t = now()
-                    self._frame_telemetry()
-                    s_tlm.record(now() - t)
                 commands, monitor = self._poll()
                 topic_due = tick >= status_due
                 # the status JSON of the replies and the topic, a step of its own: renewed in
@@ -1030,6 +1019,17 @@ class Daemon:
                     s_build.record(now() - t)
                 if commands and self._status_age() <= self._status_max_age:
                     self._serve_commands(end)  # (else they wait: a reply would build it here)
+                # telemetry (buffered by the subscribers: after the requests), in two pieces:
+                # the frame, then the send
+                if self._tlm_frame is not None:
+                    if self._fits(s_tlm_send, end):
+                        t = now()
+                        self._send_telemetry()
+                        s_tlm_send.record(now() - t)
+                elif self._tlm_queue and self._fits(s_tlm, end):
+                    t = now()
+                    self._frame_telemetry()
+                    s_tlm.record(now() - t)
                 # the status topic: status_rate_Hz, each one as soon as the slack allows
                 if (topic_due and self._status_age() <= self._status_max_age
                         and self._fits(s_status, end)):
