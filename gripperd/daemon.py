@@ -215,7 +215,7 @@ class Step:
 
     def __init__(self, name: str, max_wait: int, est_ns: int = 10_000):
         self.name = name
-        self.cost = Histogram(bin_ns=250, bins=4000)
+        self.cost = Histogram(bin_ns=1000, bins=2000)  # 1 us bins to 2 ms: few ints kept
         self.recent = [est_ns] * STEP_HISTORY
         self._i = 0
         self.est_ns = self._base_ns = est_ns
@@ -317,7 +317,7 @@ class Daemon:
         self.compute = Histogram(bin_ns=250, bins=4000)
         self.housekeeping = Histogram(bin_ns=250, bins=4000)
         # how far past the next deadline the work of the boundaries that overran it went
-        self.overrun = Histogram(bin_ns=250, bins=4000)
+        self.overrun = Histogram(bin_ns=1000, bins=2000)
         # the time source of the slack (the host clock's: a test's simulated time)
         self._now = clock._now if clock is not None else time.monotonic_ns
         self._status_cache: tuple[int, bytes] | None = None  # (tick, status JSON)
