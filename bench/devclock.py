@@ -269,6 +269,7 @@ def run_stamped(engine: Any, n: int) -> np.ndarray:
     class Stamped:  # the clock with a stamp at each wait
         lockstep = rig.clock.lockstep
         period_s = rig.clock.period_s
+        late_after_s = rig.clock.late_after_s
         lateness_s = rig.clock.lateness_s
 
         @staticmethod
