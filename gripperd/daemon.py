@@ -109,6 +109,11 @@ the estimates' error)."""
 STEP_HISTORY = 8
 """A step's estimate: the second longest of its last STEP_HISTORY costs (one preemption in a
 step does not lock it out of the slack for long)."""
+FORCE_OVERRUN_NS = 30_000
+"""A forced step may be expected to end this far past the slack (the next tick then starts
+late, but well within one period: not a late tick)."""
+HARD_WAIT = 8
+"""Boundaries (beyond 4 max_wait) after which a forced step runs wherever it would end."""
 STEP_RETRY = 0.97
 """Each boundary a step waits, its estimate shrinks by this factor (until it runs and is
 measured again): a step that once ran long, cold, is tried again."""
@@ -548,10 +553,15 @@ class Daemon:
         """Whether ``step`` runs now: its estimate fits before ``end_ns``, or it has waited
         ``max_wait`` boundaries already or ``must`` run (then it runs anyway: ``forced``, one
         step per boundary: the others wait on, so no two overrun one tick together)."""
-        if self._now() + step.est_ns <= end_ns:
+        over = self._now() + step.est_ns - end_ns  # how far past the slack it would end
+        if over <= 0:
             step.waiting = 0
             return True
-        if (must or step.waiting >= step.max_wait) and not self._forced:
+        due = must or step.waiting >= step.max_wait
+        # forced: not where it would make the next tick late (a boundary that began late),
+        # unless it has waited long past its limit
+        if due and not self._forced and (over <= FORCE_OVERRUN_NS or step.waiting
+                                         >= HARD_WAIT + (0 if must else 4 * step.max_wait)):
             self._forced = True
             step.waiting = 0
             step.forced += 1

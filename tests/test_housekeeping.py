@@ -94,9 +94,36 @@ def test_fits_defers_then_forces_after_max_wait(tmp_path: Path) -> None:
         assert d._fits(st, end_ns=t[0] + 5_000)  # waited max_wait boundaries: runs anyway
         assert (st.deferred, st.forced) == (2, 1)
         other = Step("y", max_wait=0, est_ns=10_000)
-        assert not d._fits(other, end_ns=0, must=True)  # one forced step per boundary
+        assert not d._fits(other, end_ns=t[0], must=True)  # one forced step per boundary
         d._forced = False  # the next boundary
-        assert d._fits(other, end_ns=0, must=True) and other.forced == 1
+        assert d._fits(other, end_ns=t[0], must=True) and other.forced == 1
+    finally:
+        d.shutdown()
+
+
+def test_a_forced_step_waits_where_it_would_make_the_next_tick_late(tmp_path: Path) -> None:
+    """At a boundary that began late (the slack already gone), a step past its wait limit waits
+    for a boundary where it would end within FORCE_OVERRUN_NS of the slack; long past its limit
+    it runs wherever it would end."""
+    from gripperd.daemon import FORCE_OVERRUN_NS, HARD_WAIT
+
+    d = _daemon(tmp_path)
+    try:
+        t = [1_000_000]
+        d._now = lambda: t[0]
+        st = Step("x", max_wait=2, est_ns=20_000)
+        late = t[0] - FORCE_OVERRUN_NS  # 20 us of work would end 50 us past the slack
+        waited = 0
+        while True:
+            d._forced = False
+            st.est_ns = 20_000  # (its estimate shrinks while it waits: held here)
+            if d._fits(st, end_ns=late):
+                break
+            waited += 1
+        assert waited == HARD_WAIT + 4 * st.max_wait and st.forced == 1
+        st.waiting = st.max_wait
+        d._forced = False
+        assert d._fits(st, end_ns=t[0] + 20_000 - FORCE_OVERRUN_NS)  # ends 30 us past: forced
     finally:
         d.shutdown()
 
