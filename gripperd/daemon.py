@@ -13,7 +13,8 @@ link and abuse checks, subscriber count, quantile refresh), each timed into its 
 (``stats.housekeeping_steps``).  On the host clock a step runs only when the longest of its
 recent costs fits before the next tick's deadline (``HostClock.next_deadline_ns`` less
 ``SLACK_GUARD_NS``); one that does not fit waits for the next boundary, and runs anyway once it
-has waited ``max_wait`` boundaries (``forced``), so every step keeps its rate.  The work then
+has waited ``max_wait`` boundaries (``forced``: one step per boundary, where it would end within
+``FORCE_OVERRUN_NS`` of the slack), so every step keeps its rate.  The work then
 ends inside the tick's slack and the clock spins the rest: a boundary delays no tick.  (Without
 a host clock, every step runs at every boundary it is due.)  What a client can cost is bounded
 (docs/protocol.md, "Limits"): a message above ``api.max_message_bytes`` is dropped by libzmq
