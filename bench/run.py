@@ -537,7 +537,8 @@ def _steps_table(daemons: dict) -> list[str]:
     L = ["", "The work between chunks of ticks, step by step (`stats.housekeeping_steps`, the "
          "same `d` window): a step runs when the second longest of its last 8 costs fits before "
          "the next tick's deadline (less 3 µs), else it waits for the next boundary, and runs "
-         "anyway (*forced*) once it has waited its limit. Cost when it ran, p50 / p99 / max; "
+         "anyway (*forced*) once it has waited its limit (one step per boundary, where it would "
+         "end within 30 µs of the slack). Cost when it ran, p50 / p99 / max; "
          "boundaries it waited; runs forced:", "",
          "| step | " + " | ".join(k.replace("_", " ") for k, _ in runs) + " |",
          "|---|" + "---|" * len(runs)]
