@@ -182,8 +182,10 @@ def driver_rig(cfg: Config, link: Any, daq_mod: Any = None) -> tuple[Rig, Any]:
                       max_voltage_V=min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V),
                       slew_V_per_s=hw.amplifier.slew_V_per_s,
                       monitor_V_per_V=hw.amplifier.monitor_V_per_V)
-    return Rig(daq_mod.DeviceClock(daq), daq_mod.DaqReadout(daq), amp, AbsentInterferometer(),
-               name="bench"), daq
+    clock = daq_mod.DeviceClock(daq)
+    if not hasattr(clock, "late_after_s"):  # the baseline driver predates the HAL's field
+        clock.late_after_s = clock.period_s
+    return Rig(clock, daq_mod.DaqReadout(daq), amp, AbsentInterferometer(), name="bench"), daq
 
 
 class _NullClock:

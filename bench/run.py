@@ -261,6 +261,9 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
             link = stack.enter_context(realtime_emulator(tmp))
             cfg.write_text(f'extends = "{RIG}"\n[hardware.daq]\nport = "{link}"\n'
                            '[hardware.interferometer]\nlibrary_path = "absent.so"\n'
+                           # as config/emulated.toml: the emulator stalls with the host it shares
+                           # (docs/firmware.md); LATE_TICKS after 50 ms, not the bench's 5 ms
+                           "[loop]\nlate_ticks_fault = 1000\n"
                            f"[rt]\ncpu = {LOOP_CPU}\n[api]\nallow_stats_reset = true\n"
                            f'command_endpoint = "{cmd_ep}"\ntelemetry_endpoint = "{tlm_ep}"\n')
         else:
