@@ -36,11 +36,27 @@ $(BUILD)/san/fuzz_decoder: tests/fuzz_decoder.c tests/fake_board.c tests/fake_bo
 	$(CC) $(CSTD) $(INC) -Itests -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
 	  -fno-omit-frame-pointer -o $@ tests/fuzz_decoder.c tests/fake_board.c $(CORE)
 
-unit: $(BUILD)/test/test_core
-	$(BUILD)/test/test_core
+# the Teensy port's hardware-free parts on the host: the USB control logic and descriptors,
+# the FlexSPI NOR configuration block
+T41_HOSTSRC := port/teensy41/usb_ctrl.c port/teensy41/flexspi_nor_config.c
+T41_HOSTHDR := port/teensy41/usb_ctrl.h port/teensy41/flexspi_nor_config.h
 
-unit-san: $(BUILD)/san/test_core
+$(BUILD)/test/test_usb: tests/test_usb.c $(T41_HOSTSRC) $(T41_HOSTHDR)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) -Iport/teensy41 -O1 -g -o $@ tests/test_usb.c $(T41_HOSTSRC)
+
+$(BUILD)/san/test_usb: tests/test_usb.c $(T41_HOSTSRC) $(T41_HOSTHDR)
+	@mkdir -p $(@D)
+	$(CC) $(CSTD) -Iport/teensy41 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
+	  -fno-omit-frame-pointer -o $@ tests/test_usb.c $(T41_HOSTSRC)
+
+unit: $(BUILD)/test/test_core $(BUILD)/test/test_usb
+	$(BUILD)/test/test_core
+	$(BUILD)/test/test_usb
+
+unit-san: $(BUILD)/san/test_core $(BUILD)/san/test_usb
 	$(BUILD)/san/test_core
+	$(BUILD)/san/test_usb
 
 fuzz: $(BUILD)/san/fuzz_decoder
 	$(BUILD)/san/fuzz_decoder $(FUZZ_FRAMES) $(FUZZ_SEED)
@@ -72,8 +88,8 @@ XSIZE   ?= arm-none-eabi-size
 XFLAGS  := -mcpu=cortex-m7 -mthumb -mfpu=fpv5-d16 -mfloat-abi=hard -O2 -ffunction-sections \
            -fdata-sections -ffreestanding
 T41     := port/teensy41
-T41_SRC := $(CORE) $(T41)/port.c $(T41)/startup.c $(T41)/usb_cdc_placeholder.c \
-           port/cortexm/cortexm.c
+T41_SRC := $(CORE) $(T41)/port.c $(T41)/startup.c $(T41)/usb_cdc.c $(T41)/usb_ctrl.c \
+           $(T41)/flexspi_nor_config.c port/cortexm/cortexm.c
 T41_HDR := $(HDRS) $(wildcard $(T41)/*.h) $(T41)/teensy41.ld
 
 $(BUILD)/teensy41/gripperd-daq.elf: $(T41_SRC) $(T41_HDR) Makefile
@@ -82,7 +98,22 @@ $(BUILD)/teensy41/gripperd-daq.elf: $(T41_SRC) $(T41_HDR) Makefile
 	  --specs=nano.specs -Wl,--gc-sections -Wl,-Map=$(BUILD)/teensy41/gripperd-daq.map \
 	  -o $@ $(T41_SRC)
 
-teensy41: $(BUILD)/teensy41/gripperd-daq.elf
+XOBJCOPY ?= arm-none-eabi-objcopy
+
+# the boot header as the ROM reads it from flash offset 0: the configuration block's tag
+# 'FCFB' and version 'V' 1.0.0, the read sequence's first LUT word (CMD 0xEB on one pad,
+# RADDR 24 bits on four), the IVT's header at 0x1000 (tag 0xD1, length 32, version 0x41)
+$(BUILD)/teensy41/boot.bin: $(BUILD)/teensy41/gripperd-daq.elf
+	$(XOBJCOPY) -O binary -j .boot $< $@
+	@test "$$(od -An -tx1 -N8 $@ | tr -d ' \n')" = 4643464200000156 || \
+	  { echo "boot.bin: no FCFB tag/version at offset 0"; rm -f $@; exit 1; }
+	@test "$$(od -An -tx4 -j128 -N4 $@ | tr -d ' \n')" = 0a1804eb || \
+	  { echo "boot.bin: LUT[0] is not CMD 0xEB / RADDR 24"; rm -f $@; exit 1; }
+	@test "$$(od -An -tx1 -j4096 -N4 $@ | tr -d ' \n')" = d1002041 || \
+	  { echo "boot.bin: no IVT at 0x1000"; rm -f $@; exit 1; }
+
+teensy41: $(BUILD)/teensy41/gripperd-daq.elf $(BUILD)/teensy41/boot.bin
+	@echo "boot header: FCFB block at 0x60000000 (read LUT 0xEB quad), IVT at 0x60001000"
 	$(XSIZE) -A $< | grep -E '^(section|\.boot|\.flashtext|\.text|\.data|\.bss|\.ARM\.exidx)'
 	@$(XSIZE) -A $< | awk '$$1 ~ /^\.(boot|flashtext|ARM\.exidx)$$/ { f += $$2 } \
 	  $$1 ~ /^\.(text|data)$$/ { f += $$2; r += $$2 } $$1 == ".bss" { r += $$2 } \

@@ -95,6 +95,76 @@
 #define LPSPI_TCR_PRESCALE(n) (((uint32_t)(n) & 7u) << 27)
 #define LPSPI_FSR_RXCOUNT(v) (((v) >> 16) & 0x1Fu)
 
+/* ---- USB OTG1 and its PHY (IMXRT1060RM chapter "Universal Serial Bus Controller (USB)": the
+ * device-mode registers at USB1 base 0x402E0000 + 0x140..0x1CC; chapter "USB PHY": USBPHY1 base
+ * 0x400D9000; CCM_ANALOG PLL_USB1 (PLL3, 480 MHz) at 0x400D8010 with SET/CLR at +4/+8; PMU
+ * REG_3P0 (the PHY's 3.0 V regulator) at 0x400D8120; the controller's clock gate CCGR6 CG0
+ * "usboh3").  Checked against the Teensy 4 core library's imxrt.h and TinyUSB's ChipIdea
+ * high-speed driver (src/portable/chipidea/ci_hs). */
+#define CCM_CCGR6 REG32(0x400FC080u)
+#define CCM_CCGR6_USBOH3_SHIFT 0u
+#define CCM_ANALOG_PLL_USB1 REG32(0x400D8010u)
+#define CCM_ANALOG_PLL_USB1_SET REG32(0x400D8014u)
+#define CCM_ANALOG_PLL_USB1_CLR REG32(0x400D8018u)
+#define CCM_ANALOG_PLL_USB1_DIV_SELECT (1u << 1)   /* 0: 480 MHz (the only mode USB takes) */
+#define CCM_ANALOG_PLL_USB1_EN_USB_CLKS (1u << 6)  /* PLL3's clocks to the USB PHY */
+#define CCM_ANALOG_PLL_USB1_POWER (1u << 12)
+#define CCM_ANALOG_PLL_USB1_ENABLE (1u << 13)
+#define CCM_ANALOG_PLL_USB1_BYPASS (1u << 16)
+#define CCM_ANALOG_PLL_USB1_LOCK (1u << 31)
+#define PMU_REG_3P0 REG32(0x400D8120u)
+#define PMU_REG_3P0_ENABLE_LINREG (1u << 0)
+#define PMU_REG_3P0_BO_OFFSET(n) (((uint32_t)(n) & 7u) << 4)
+#define PMU_REG_3P0_OUTPUT_TRG(n) (((uint32_t)(n) & 0x1Fu) << 8) /* 0x0F: 3.0 V */
+
+#define USBPHY1_PWD REG32(0x400D9000u)      /* all power-down bits: 0 = powered */
+#define USBPHY1_CTRL REG32(0x400D9030u)
+#define USBPHY1_CTRL_SET REG32(0x400D9034u)
+#define USBPHY1_CTRL_CLR REG32(0x400D9038u)
+#define USBPHY_CTRL_CLKGATE (1u << 30)
+#define USBPHY_CTRL_SFTRST (1u << 31)
+
+#define USB1_USBCMD REG32(0x402E0140u)
+#define USB1_USBSTS REG32(0x402E0144u)
+#define USB1_USBINTR REG32(0x402E0148u)
+#define USB1_DEVICEADDR REG32(0x402E0154u)
+#define USB1_ENDPTLISTADDR REG32(0x402E0158u) /* the dQH list, 2 KB aligned */
+#define USB1_PORTSC1 REG32(0x402E0184u)
+#define USB1_USBMODE REG32(0x402E01A8u)
+#define USB1_ENDPTSETUPSTAT REG32(0x402E01ACu)
+#define USB1_ENDPTPRIME REG32(0x402E01B0u)
+#define USB1_ENDPTFLUSH REG32(0x402E01B4u)
+#define USB1_ENDPTSTAT REG32(0x402E01B8u)
+#define USB1_ENDPTCOMPLETE REG32(0x402E01BCu)
+#define USB1_ENDPTCTRL(n) REG32(0x402E01C0u + 4u * (n)) /* n = 0..7 */
+#define USB_USBCMD_RS (1u << 0)
+#define USB_USBCMD_RST (1u << 1)
+#define USB_USBCMD_SUTW (1u << 13)           /* setup tripwire */
+#define USB_USBCMD_ITC_MASK (0xFFu << 16)
+#define USB_USBSTS_UI (1u << 0)
+#define USB_USBSTS_UEI (1u << 1)
+#define USB_USBSTS_PCI (1u << 2)             /* port change: end of a reset, resume */
+#define USB_USBSTS_URI (1u << 6)             /* USB reset received */
+#define USB_USBSTS_SLI (1u << 8)             /* entered suspend */
+#define USB_DEVICEADDR_USBADRA (1u << 24)    /* apply USBADR after the next IN status stage */
+#define USB_DEVICEADDR_USBADR(n) (((uint32_t)(n) & 0x7Fu) << 25)
+#define USB_PORTSC1_SUSP (1u << 7)
+#define USB_PORTSC1_PR (1u << 8)             /* port reset (the bus reset still driven) */
+#define USB_PORTSC1_HSP (1u << 9)            /* high-speed port */
+#define USB_PORTSC1_PFSC (1u << 24)          /* force full speed: left 0 */
+#define USB_USBMODE_CM_DEVICE 2u
+#define USB_USBMODE_CM_MASK 3u
+#define USB_USBMODE_SLOM (1u << 3)           /* setup lockout off: the tripwire is used instead */
+#define USB_ENDPTCTRL_RXS (1u << 0)          /* stall */
+#define USB_ENDPTCTRL_RXT(t) (((uint32_t)(t) & 3u) << 2) /* 0 control, 2 bulk, 3 interrupt */
+#define USB_ENDPTCTRL_RXR (1u << 6)          /* data toggle reset */
+#define USB_ENDPTCTRL_RXE (1u << 7)
+#define USB_ENDPTCTRL_TXS (1u << 16)
+#define USB_ENDPTCTRL_TXT(t) (((uint32_t)(t) & 3u) << 18)
+#define USB_ENDPTCTRL_TXR (1u << 22)
+#define USB_ENDPTCTRL_TXE (1u << 23)
+#define USB_EP_BIT(ep, in) (1u << ((ep) + ((in) ? 16u : 0u))) /* ENDPTPRIME/FLUSH/STAT/COMPLETE */
+
 /* ---- Cortex-M7 core (ARMv7-M) */
 #define NVIC_ISER(n) REG32(0xE000E100u + 4u * (n))
 #define NVIC_IPR8(irq) (*(volatile uint8_t *)(0xE000E400u + (irq)))

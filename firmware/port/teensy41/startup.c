@@ -6,12 +6,9 @@
  *
  * The i.MX RT boot ROM starts an image from serial NOR flash through three structures at fixed
  * offsets of the flash (reference manual, System Boot chapter, "Program image"): the FlexSPI
- * NOR configuration block at 0x0000, the image vector table (IVT) at 0x1000 and the boot data
- * it points to.  The IVT and the boot data are built here.  The configuration block is NOT:
- * its lookup table holds the read command sequence of the board's particular flash chip, and
- * the values for the Teensy 4.1's part are not in a document this project could read.  The
- * linker script reserves its 512 bytes (erased, 0xFF), so this image links and its size can be
- * checked, but the ROM will not boot it until that block is filled in (docs/firmware.md). */
+ * NOR configuration block at 0x0000 (flexspi_nor_config.c: the read command sequence of the
+ * Teensy 4.1's flash chip), the image vector table (IVT) at 0x1000 and the boot data it points
+ * to (here).  None of it has yet booted a board (docs/firmware.md). */
 #include <stdint.h>
 #include "imxrt1062.h"
 

@@ -10,7 +10,8 @@ ENTRY(reset_handler)
 SECTIONS
 {
     .boot : {
-        . = 0x200;  /* FlexSPI NOR configuration block: reserved, not built (startup.c) */
+        KEEP(*(.flashconfig))  /* FlexSPI NOR configuration block (flexspi_nor_config.c) */
+        . = 0x200;
         . = 0x1000;
         KEEP(*(.ivt))
         KEEP(*(.bootdata))

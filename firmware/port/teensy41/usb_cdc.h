@@ -1,8 +1,8 @@
-/* The USB CDC-ACM device stack the port needs (NOT built here: see docs/firmware.md).
- *
- * Any high-speed USB device stack for the i.MX RT1062's USB OTG1 controller can sit behind
- * these five functions (a vendor stack, TinyUSB, or one written against the reference
- * manual's USB chapter).  Contract:
+/* The USB CDC-ACM device stack the port needs: usb_cdc.c (the controller, polled) and
+ * usb_ctrl.c (descriptors and control requests, host-tested by tests/test_usb.c), written
+ * against the reference manual's USB chapter; docs/firmware.md says what has been checked.
+ * Any other high-speed stack for the i.MX RT1062's USB OTG1 controller could sit behind these
+ * five functions.  Contract:
  *  - called from the main loop only, never from the sample ISR; none blocks;
  *  - usb_cdc_read copies at most max received bytes, returns how many (0: none);
  *  - usb_cdc_write queues at most n bytes for the IN endpoint, returns how many it took
