@@ -9,8 +9,9 @@
  *                (interrupt, 16 bytes, never sent: the firmware has no serial state to report)
  *   interface 1  data class: bulk OUT 0x02, bulk IN 0x82, 512 bytes at high speed (64 at full
  *                speed, the largest a full-speed bulk endpoint may have)
- * Protocol 0 rather than 1 (AT commands): Linux's cdc-acm binds either, and a modem manager
- * does not probe a port that does not claim AT commands.
+ * Protocol 0 rather than 1 (AT commands): Linux's cdc-acm binds either, and ModemManager's
+ * "strict" filter policy (its default) probes an ACM port only when it claims AT commands, so it
+ * does not send AT probes into the DAQ protocol (ModemManager's documentation, "Modem filter").
  *
  * VID/PID: 0x1209/0x0001 is pid.codes' test PID ("for testing only, must not be used in a
  * distributed product").  It is a placeholder: replace it before a board leaves the lab. */
