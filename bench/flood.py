@@ -2,28 +2,33 @@
 config/paper.toml, the design-model plant, which runs in real time).
 
     .venv/bin/python bench/flood.py [--phase-s 20] [--repeats 3] [--factor 10] [--no-rt]
+                                    [--loop-cpu N] [--no-isolate]
 
 Alternates idle and flood phases of the same daemon (so both are measured side by side on the
 same machine, under the same load from elsewhere): in every phase a well-behaved client asks
 ``status`` 20 times a second and its round trips are kept; in a flood phase another client
-(one ROUTER identity) sends ``status`` at ``factor`` x ``api.client_rate_Hz`` without waiting for
-the replies.  Per phase: the loop's missed deadlines and late ticks per tick (from status), the
-well-behaved client's round-trip p50/p99/max, what the flooder got back (ok / rate_limited).
-Prints one JSON object per phase and a summary (flood/idle ratios per pair, their spread).
+(one ROUTER identity, a process of its own) sends ``status`` at ``factor`` x
+``api.client_rate_Hz`` without waiting for the replies.  Per phase: the loop's missed deadlines
+and late ticks per tick (from status), the well-behaved client's round-trip p50/p99/max, what
+the flooder got back (ok / rate_limited).  Prints one JSON object per phase and a summary
+(flood/idle ratios per pair, their spread).
 Wall-clock figures belong here, never in a unit test.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import multiprocessing as mp
+import os
 import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zmq
@@ -35,9 +40,11 @@ from gripperd.client import Client, DaemonTimeout  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
 
 
-def start_daemon(tmp: Path, config: Path, rt: bool) -> tuple[subprocess.Popen, str]:
+def start_daemon(tmp: Path, config: Path, rt: bool,
+                 loop_cpu: int | None) -> tuple[subprocess.Popen, str]:
     cfg = tmp / "flood.toml"
-    cfg.write_text(f'extends = "{config}"\n[rt]\nenabled = {str(rt).lower()}\n[api]\n'
+    cpu = "" if loop_cpu is None else f"cpu = {loop_cpu}\n"
+    cfg.write_text(f'extends = "{config}"\n[rt]\nenabled = {str(rt).lower()}\n{cpu}[api]\n'
                    f'command_endpoint = "ipc://{tmp}/cmd.sock"\n'
                    f'telemetry_endpoint = "ipc://{tmp}/tlm.sock"\n')
     proc = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "run", "--config", str(cfg),
@@ -57,42 +64,62 @@ def start_daemon(tmp: Path, config: Path, rt: bool) -> tuple[subprocess.Popen, s
     return proc, endpoint
 
 
-class Flooder(threading.Thread):
-    """Sends status at ``rate_Hz`` from one DEALER, reading whatever replies come back."""
+class Flooder:
+    """Sends status at ``rate_Hz`` from one DEALER, reading whatever replies come back: a process
+    of its own (a thread would share this process's GIL with the probe, whose round trips would
+    then include waiting for the flooder's Python: up to the 5 ms switch interval)."""
 
     def __init__(self, endpoint: str, rate_Hz: float):
-        super().__init__(daemon=True)
-        self.endpoint, self.rate = endpoint, rate_Hz
-        self.stop = threading.Event()
+        ctx = mp.get_context("spawn")
+        self._stop = ctx.Event()
+        self._rx, tx = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_flood, args=(endpoint, rate_Hz, self._stop, tx),
+                                 daemon=True)
         self.sent = self.ok = self.limited = 0
 
-    def run(self) -> None:
-        sock = zmq.Context.instance().socket(zmq.DEALER)
-        sock.setsockopt(zmq.LINGER, 0)
-        sock.setsockopt(zmq.SNDHWM, 100000)
-        sock.connect(self.endpoint)
-        period = 1.0 / self.rate
-        t_next = time.monotonic()
-        i = 0
-        while not self.stop.is_set():
-            now = time.monotonic()
-            while t_next <= now:  # keep the rate even if this thread was descheduled
-                with_id = json.dumps({"v": 1, "id": i, "cmd": "status"}).encode()
-                try:
-                    sock.send(with_id, zmq.NOBLOCK)
-                    self.sent += 1
-                except zmq.Again:
-                    pass
-                i += 1
-                t_next += period
-            while sock.poll(0):
-                r = json.loads(sock.recv())
-                if r.get("ok"):
-                    self.ok += 1
-                elif r.get("error", {}).get("code") == "rate_limited":
-                    self.limited += 1
-            time.sleep(max(0.0, min(period, t_next - time.monotonic())))
-        sock.close()
+    def start(self) -> None:
+        self._proc.start()
+
+    def stop_and_join(self) -> None:
+        self._stop.set()
+        if self._rx.poll(30.0):
+            self.sent, self.ok, self.limited = self._rx.recv()
+        self._proc.join(timeout=10.0)
+
+
+def _flood(endpoint: str, rate: float, stop: Any, tx: Any) -> None:
+    """The flooder process: keeps ``rate`` even when descheduled, sends its counts at the end.
+    It runs at the normal policy whatever the probe's (``--probe-fifo``)."""
+    with contextlib.suppress(OSError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    sock = zmq.Context.instance().socket(zmq.DEALER)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.SNDHWM, 100000)
+    sock.connect(endpoint)
+    sent = ok = limited = 0
+    period = 1.0 / rate
+    t_next = time.monotonic()
+    i = 0
+    while not stop.is_set():
+        now = time.monotonic()
+        while t_next <= now:
+            with_id = json.dumps({"v": 1, "id": i, "cmd": "status"}).encode()
+            try:
+                sock.send(with_id, zmq.NOBLOCK)
+                sent += 1
+            except zmq.Again:
+                pass
+            i += 1
+            t_next += period
+        while sock.poll(0):
+            r = json.loads(sock.recv())
+            if r.get("ok"):
+                ok += 1
+            elif r.get("error", {}).get("code") == "rate_limited":
+                limited += 1
+        time.sleep(max(0.0, min(period, t_next - time.monotonic())))
+    sock.close()
+    tx.send((sent, ok, limited))
 
 
 def loop_counts(c: Client) -> tuple[int, int, int]:
@@ -118,8 +145,7 @@ def phase(endpoint: str, seconds: float, flood_rate: float | None) -> dict:
             timeouts += 1
         time.sleep(0.05)
     if flooder:
-        flooder.stop.set()
-        flooder.join()
+        flooder.stop_and_join()
     t1, m1, l1 = loop_counts(probe)
     probe.close()
     ticks = t1 - t0
@@ -146,10 +172,23 @@ def main() -> int:
                     help="the daemon's real-time hardening, as the service runs it (SCHED_FIFO, "
                          "mlockall; needs the privilege); --no-rt: the loop shares the CPU with "
                          "the clients as any process would")
+    ap.add_argument("--loop-cpu", type=int, default=max(os.sched_getaffinity(0)),
+                    help="rt.cpu of the daemon's loop (default: the last CPU); -1: unpinned")
+    ap.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=True,
+                    help="the clients and the daemon's other threads start on the CPUs other "
+                         "than the loop's, as the documented service (an isolated CPU, "
+                         "CPUAffinity= of the others: docs/bench-setup.md); --no-isolate: they "
+                         "may run on the loop's CPU too")
     args = ap.parse_args()
     limit = load_config(args.config).api.client_rate_Hz
+    loop_cpu = None if args.loop_cpu < 0 else args.loop_cpu
+    others = os.sched_getaffinity(0) - {loop_cpu}
+    if args.isolate and loop_cpu is not None and others:
+        os.sched_setaffinity(0, others)  # inherited by the daemon, the flooder
+    print(json.dumps({"loop_cpu": loop_cpu, "isolate": args.isolate, "rt": args.rt,
+                      "load_at_start": os.getloadavg()}), flush=True)
     with tempfile.TemporaryDirectory(prefix="gflood", dir="/tmp") as d:
-        proc, endpoint = start_daemon(Path(d), args.config.resolve(), args.rt)
+        proc, endpoint = start_daemon(Path(d), args.config.resolve(), args.rt, loop_cpu)
         try:
             time.sleep(3.0)  # start-up transients out of the way
             rows = []

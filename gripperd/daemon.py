@@ -273,6 +273,7 @@ class ClientLimits:
         # identity -> [tokens, at, window start, refused in window]
         self._b: dict[bytes, list[float]] = {}
         self.last_refusal = -1e18
+        self.alarm_raised = False  # the last refusal raised the COMMAND_ABUSE alarm
         self.abusive = 0  # windows judged abusive, all clients
 
     def allow(self, ident: bytes, now: float) -> bool:
@@ -290,6 +291,8 @@ class ClientLimits:
             b[0] -= 1.0
             return True
         b[3] += 1.0
+        # the COMMAND_ABUSE alarm comes on with this refusal (none within the last abuse_s)
+        self.alarm_raised = now - self.last_refusal >= self.abuse_s
         self.last_refusal = now
         if b[3] >= self.abuse_count:
             b[3] = -1e18  # once per window
@@ -348,6 +351,11 @@ class Daemon:
         api0 = cfg.api
         self.limits = ClientLimits(api0.client_rate_Hz, api0.client_burst, api0.command_abuse_s)
         self._abuse_seen = 0
+        self._rate_limited_message = (f"more than {api0.client_rate_Hz:g} requests/s from this "
+                                      f"client (burst {api0.client_burst}): slow down")
+        # the refusal's reply after its id, as reply_error writes it
+        self._rate_limited_tail = reply_error(0, "rate_limited", self._rate_limited_message)[
+            len(b'{"v": 1, "id": 0'):]
         self._budget_ns = round(api0.command_budget_s * 1e9)
         self.log_throttle = log.Throttle(per_s=5.0, burst=20)
         self._next_log_summary = 0.0
@@ -587,10 +595,12 @@ class Daemon:
         self.counters.commands += 1
         if not self.limits.allow(ident, time.monotonic()):
             self.counters.rate_limited += 1
-            self._status_cache = None  # the COMMAND_ABUSE alarm may have changed
-            return reply_error(request_id_of(raw), "rate_limited",
-                               f"more than {self.cfg.api.client_rate_Hz:g} requests/s from "
-                               f"this client (burst {self.cfg.api.client_burst}): slow down")
+            if self.limits.alarm_raised:  # status must show COMMAND_ABUSE from now on (a
+                self._status_cache = None  # refusal that changes no alarm keeps the cache)
+            m = _STATUS_REQUEST.fullmatch(raw)
+            if m is not None:  # a flood's usual request: its reply without a parse
+                return b'{"v": 1, "id": ' + m[1] + self._rate_limited_tail
+            return reply_error(request_id_of(raw), "rate_limited", self._rate_limited_message)
         m = _STATUS_REQUEST.fullmatch(raw)
         if m is not None:  # the most frequent request, in its usual form
             return b'{"v": 1, "id": ' + m[1] + b', "ok": true, ' + self._status_body()[1:]

@@ -18,6 +18,7 @@ import zmq
 from gripperd.config import load_config
 from gripperd.daemon import Daemon, Step
 from gripperd.drivers.bench import build_rig
+from gripperd.messages import reply_error
 from gripperd.supervisor import State
 from tests.test_daemon import _config
 
@@ -282,6 +283,34 @@ def test_a_status_reply_follows_the_command_before_it(tmp_path: Path) -> None:
         assert json.loads(d._handle(b'{"v": 1, "id": 2, "cmd": "tare"}', b"a"))["ok"] is True
         assert json.loads(d._handle(b'{"v": 1, "id": 3, "cmd": "status"}', b"a"))["state"] == \
             "TARE"
+    finally:
+        d.shutdown()
+
+
+def test_only_the_refusal_that_raises_the_abuse_alarm_renews_the_status(tmp_path: Path) -> None:
+    """A flood's refusals cost no status rebuild each: the first refusal (COMMAND_ABUSE comes on)
+    drops the cached status JSON, the refusals after it keep it, and the status then served
+    carries the alarm."""
+    d = _daemon(tmp_path, "client_burst = 1\nclient_rate_Hz = 1.0\n")
+    try:
+        status = b'{"v": 1, "id": 1, "cmd": "status"}'
+        assert json.loads(d._handle(status, b"flood"))["alarms"] == []
+        assert d._status_cache is not None
+        refused = json.loads(d._handle(status, b"flood"))
+        assert refused["error"]["code"] == "rate_limited" and d._status_cache is None
+        assert "COMMAND_ABUSE" in json.loads(d._handle(status, b"other"))["alarms"]
+        cached = d._status_cache
+        assert cached is not None
+        for _ in range(5):
+            assert json.loads(d._handle(status, b"flood"))["error"]["code"] == "rate_limited"
+            assert d._status_cache is cached
+        # the refusal of the usual status request, built without a parse, is reply_error's
+        for rid in (0, 7, -12, 123456789012345678):
+            req = json.dumps({"v": 1, "id": rid, "cmd": "status"}).encode()
+            assert d._handle(req, b"flood") == reply_error(rid, "rate_limited",
+                                                           d._rate_limited_message)
+        assert json.loads(d._handle(b'{"v": 1, "id": "s", "cmd": "status"}', b"flood"))[
+            "id"] == "s"
     finally:
         d.shutdown()
 
