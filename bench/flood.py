@@ -209,6 +209,12 @@ def main() -> int:
         "missed_ratio_flood_over_idle": ratios, "late_ratio_flood_over_idle": late,
         "flood_probe_rtt_p99_ms": [f["rtt_p99_ms"] for _, f in pairs],
         "idle_probe_rtt_p99_ms": [i["rtt_p99_ms"] for i, _ in pairs],
+        # the machine's own spread: the idle phases against each other, and the medians
+        "idle_max_over_min": (max(i["missed_per_tick"] for i, _ in pairs) + 1e-9)
+        / (min(i["missed_per_tick"] for i, _ in pairs) + 1e-9),
+        "median_flood_over_median_idle": (float(np.median([f["missed_per_tick"]
+                                                           for _, f in pairs])) + 1e-9)
+        / (float(np.median([i["missed_per_tick"] for i, _ in pairs])) + 1e-9),
     }
     print(json.dumps({"summary": summary}), flush=True)
     return 0
