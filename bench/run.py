@@ -118,30 +118,36 @@ def bench_tick(n: int, offset_free: bool = False) -> dict:
     return {"ticks": n, "per_tick_mean_s": wall / n, **hist_fig(h)}
 
 
-def bench_math(n: int) -> dict:
-    """The GRIP control math alone: fused scalar step against numpy matrices per tick."""
+def bench_math(n: int, rounds: int = 10) -> dict:
+    """The GRIP control math alone: fused scalar step against numpy matrices per tick, in
+    ``rounds`` alternating rounds of n/rounds steps each (side by side: a burst of load from
+    elsewhere hits both forms alike); the medians of the rounds and of their ratios."""
     b = gripping_bench()
     sup = b.engine.sup
     cfg = b.cfg
     d = b.engine.design
     y, r = 0.003, 10e-6
     step = sup._grip_step
-    v = 68.0
-    t0 = time.perf_counter()
-    for _ in range(n):
-        v = step(y, r, v)
-    fused = (time.perf_counter() - t0) / n
-
     ref = MatrixCompensator(d)
     imap, safety = InputMap(cfg), SafetyChain.from_config(cfg)
-    v = 68.0
-    t0 = time.perf_counter()
-    for _ in range(n):
-        u = ref.update(y, r)
-        v = safety.apply(imap.voltage(u), v)
-        ref.predict(imap.equivalent(v))
-    numpy_s = (time.perf_counter() - t0) / n
-    return {"fused_step_s": fused, "numpy_step_s": numpy_s, "ratio": numpy_s / fused}
+    m = max(1, n // rounds)
+    fused_s, numpy_s = [], []
+    v_f = v_n = 68.0
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(m):
+            v_f = step(y, r, v_f)
+        fused_s.append((time.perf_counter() - t0) / m)
+        t0 = time.perf_counter()
+        for _ in range(m):
+            u = ref.update(y, r)
+            v_n = safety.apply(imap.voltage(u), v_n)
+            ref.predict(imap.equivalent(v_n))
+        numpy_s.append((time.perf_counter() - t0) / m)
+    ratios = [b_ / a_ for a_, b_ in zip(fused_s, numpy_s, strict=True)]
+    return {"fused_step_s": float(np.median(fused_s)), "numpy_step_s": float(np.median(numpy_s)),
+            "ratio": float(np.median(ratios)), "rounds": rounds,
+            "ratio_min": min(ratios), "ratio_max": max(ratios)}
 
 
 def bench_numpy_tick(n: int, tick: dict) -> dict:
@@ -738,8 +744,10 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"{sp(sprd, 'a_p99_s')} / {sp(sprd, 'a_p999_s')} µs |",
         f"| (a) offset-free design, p50 | {sp(sprd, 'a_of_p50_s')} µs |",
         f"| (b) lockstep, simulated rig | {sp(sprd, 'b_ticks_per_s', 1, '{:,.0f}')} ticks/s |",
-        f"| (c) GRIP math: fused vs numpy (first run {c['fused_step_s'] * US:.2f} vs "
-        f"{c['numpy_step_s'] * US:.2f} µs) | {sp(sprd, 'c_ratio', 1, '{:.1f}')}× |",
+        f"| (c) GRIP math: fused vs numpy, median of {c.get('rounds', 1)} alternating rounds "
+        f"(first run {c['fused_step_s'] * US:.2f} vs {c['numpy_step_s'] * US:.2f} µs, its "
+        f"rounds {c.get('ratio_min', c['ratio']):.1f}–{c.get('ratio_max', c['ratio']):.1f}×) | "
+        f"{sp(sprd, 'c_ratio', 1, '{:.1f}')}× |",
         f"| (c) whole tick p50, numpy math / fused | "
         f"{sp(sprd, 'c_tick_ratio_p50', 1, '{:.1f}')}× |",
         "",
