@@ -296,11 +296,18 @@ class SerialDaq:
     def _read(self, block: bool) -> bytes:
         if self._ser is None:
             raise DriverError("DAQ is not connected")
+        ser = self._ser
         try:
-            n = self._ser.in_waiting
-            if not n and not block:
+            n = ser.in_waiting
+            if n:
+                data = ser.read(n)
+            elif not block:
                 return b""
-            data = self._ser.read(n if n else 1)
+            else:  # wait for the first byte, then take what came with it in the same read
+                data = ser.read(1)
+                n = ser.in_waiting
+                if n:
+                    data += ser.read(n)
         except (serial.SerialException, OSError) as exc:
             self._lost(exc)
         self.stats.reads += 1

@@ -179,3 +179,33 @@ def test_queued_outputs_are_sent_byte_exact(pattern):
     daq.flush()
     assert len(sent) == 1
     assert sent[0] == _expected_output_frames(writes, seq0)
+
+
+class _Trickle:
+    """A port where the first byte must be waited for, and the rest of the frame is waiting
+    once it has come (as a USB packet lands: its first byte wakes the blocked read)."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data, self.woken, self.reads = data, False, 0
+
+    @property
+    def in_waiting(self) -> int:
+        return len(self.data) if self.woken else 0
+
+    def read(self, size: int = 1) -> bytes:
+        self.reads += 1
+        self.woken = True
+        out, self.data = self.data[:size], self.data[size:]
+        return out
+
+
+def test_a_blocking_read_takes_what_came_with_its_first_byte():
+    """One driver read for one frame: the byte that ended the wait and what came with it (no
+    second pass through the decoder for the rest)."""
+    daq = make(FakeFirmware())
+    frame_bytes = dp.encode_frame(T.HEARTBEAT, 3, 1000, 0, 0, b"")
+    port = _Trickle(frame_bytes)
+    daq._ser = port
+    assert daq._read(block=True) == frame_bytes
+    assert port.reads == 2 and daq.stats.reads == 1
+    assert daq._read(block=False) == b"" and daq.stats.reads == 1  # nothing more waiting
