@@ -22,11 +22,11 @@ $(BUILD)/host/libdaqfw.so: $(CORE) $(HOST) $(HDRS) Makefile
 	@mkdir -p $(@D)
 	$(CC) $(CSTD) $(INC) -O2 -fPIC -shared -o $@.tmp.$$$$ $(CORE) $(HOST) && mv -f $@.tmp.$$$$ $@
 
-$(BUILD)/test/test_core: tests/test_core.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+$(BUILD)/test/test_core: tests/test_core.c tests/check.h tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
 	@mkdir -p $(@D)
 	$(CC) $(CSTD) $(INC) -Itests -O1 -g -o $@ tests/test_core.c tests/fake_board.c $(CORE)
 
-$(BUILD)/san/test_core: tests/test_core.c tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
+$(BUILD)/san/test_core: tests/test_core.c tests/check.h tests/fake_board.c tests/fake_board.h $(CORE) $(HDRS)
 	@mkdir -p $(@D)
 	$(CC) $(CSTD) $(INC) -Itests -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
 	  -fno-omit-frame-pointer -o $@ tests/test_core.c tests/fake_board.c $(CORE)
@@ -41,13 +41,13 @@ $(BUILD)/san/fuzz_decoder: tests/fuzz_decoder.c tests/fake_board.c tests/fake_bo
 T41_HOSTSRC := port/teensy41/usb_ctrl.c port/teensy41/flexspi_nor_config.c
 T41_HOSTHDR := port/teensy41/usb_ctrl.h port/teensy41/flexspi_nor_config.h
 
-$(BUILD)/test/test_usb: tests/test_usb.c $(T41_HOSTSRC) $(T41_HOSTHDR)
+$(BUILD)/test/test_usb: tests/test_usb.c tests/check.h $(T41_HOSTSRC) $(T41_HOSTHDR)
 	@mkdir -p $(@D)
-	$(CC) $(CSTD) -Iport/teensy41 -O1 -g -o $@ tests/test_usb.c $(T41_HOSTSRC)
+	$(CC) $(CSTD) -Iport/teensy41 -Itests -O1 -g -o $@ tests/test_usb.c $(T41_HOSTSRC)
 
-$(BUILD)/san/test_usb: tests/test_usb.c $(T41_HOSTSRC) $(T41_HOSTHDR)
+$(BUILD)/san/test_usb: tests/test_usb.c tests/check.h $(T41_HOSTSRC) $(T41_HOSTHDR)
 	@mkdir -p $(@D)
-	$(CC) $(CSTD) -Iport/teensy41 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
+	$(CC) $(CSTD) -Iport/teensy41 -Itests -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=all \
 	  -fno-omit-frame-pointer -o $@ tests/test_usb.c $(T41_HOSTSRC)
 
 unit: $(BUILD)/test/test_core $(BUILD)/test/test_usb

@@ -3,19 +3,12 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "check.h"
+
 #include "daqfw/board.h"
 #include "daqfw/daq.h"
 #include "fake_board.h"
 
-static int failures, checks;
-#define CHECK(c)                                                                              \
-    do {                                                                                      \
-        checks++;                                                                             \
-        if (!(c)) {                                                                           \
-            failures++;                                                                       \
-            printf("  FAIL %s:%d: %s\n", __FILE__, __LINE__, #c);                             \
-        }                                                                                     \
-    } while (0)
 
 static daq_t D;
 
@@ -604,11 +597,10 @@ static void test_link_down_fault_and_gate(void) {
     CHECK(daq_poll_due_us(&D, fake.time_us) <= DAQ_STATUS_PERIOD_US);
 }
 
+static bool clean_irq(void) { return fake.irq_depth == 0 && fake.irq_unbalanced == 0; }
+
 int main(void) {
-    struct {
-        const char *name;
-        void (*fn)(void);
-    } tests[] = {
+    static const test_case_t tests[] = {
         {"crc_and_cobs", test_crc_and_cobs},
         {"doc_examples", test_doc_examples},
         {"decoder_resync_and_counts", test_decoder_resync_and_counts},
@@ -626,14 +618,5 @@ int main(void) {
         {"counter_wrap", test_counter_wrap},
         {"link_down_fault_and_gate", test_link_down_fault_and_gate},
     };
-    int passed = 0, failed = 0;
-    for (size_t i = 0; i < sizeof tests / sizeof tests[0]; i++) {
-        int before = failures;
-        tests[i].fn();
-        bool ok = failures == before && fake.irq_depth == 0 && fake.irq_unbalanced == 0;
-        printf("%s %s\n", ok ? "ok  " : "FAIL", tests[i].name);
-        ok ? passed++ : failed++;
-    }
-    printf("firmware unit tests (%d checks): %d passed, %d failed\n", checks, passed, failed);
-    return failed ? 1 : 0;
+    return run_tests("firmware unit tests", tests, sizeof tests / sizeof tests[0], clean_irq);
 }

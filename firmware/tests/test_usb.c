@@ -6,18 +6,11 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "check.h"
+
 #include "flexspi_nor_config.h"
 #include "usb_ctrl.h"
 
-static int failures, checks;
-#define CHECK(c)                                                                              \
-    do {                                                                                      \
-        checks++;                                                                             \
-        if (!(c)) {                                                                           \
-            failures++;                                                                       \
-            printf("  FAIL %s:%d: %s\n", __FILE__, __LINE__, #c);                             \
-        }                                                                                     \
-    } while (0)
 
 static usb_ctrl_t C;
 
@@ -308,10 +301,7 @@ static void test_flexspi_block(void) {
 }
 
 int main(void) {
-    struct {
-        const char *name;
-        void (*fn)(void);
-    } tests[] = {
+    static const test_case_t tests[] = {
         {"usb_descriptors", test_descriptors},
         {"usb_enumerate_and_open", test_enumerate_and_open},
         {"usb_status_and_halt", test_status_and_halt},
@@ -319,14 +309,5 @@ int main(void) {
         {"usb_full_speed", test_full_speed},
         {"flexspi_nor_config_block", test_flexspi_block},
     };
-    int passed = 0, failed = 0;
-    for (size_t i = 0; i < sizeof tests / sizeof tests[0]; i++) {
-        int before = failures;
-        tests[i].fn();
-        bool ok = failures == before;
-        printf("%s %s\n", ok ? "ok  " : "FAIL", tests[i].name);
-        ok ? passed++ : failed++;
-    }
-    printf("teensy41 port host tests (%d checks): %d passed, %d failed\n", checks, passed, failed);
-    return failed ? 1 : 0;
+    return run_tests("teensy41 port host tests", tests, sizeof tests / sizeof tests[0], NULL);
 }
