@@ -74,6 +74,8 @@ from gripperd.drivers.simhal import (
 )
 from gripperd.physics import (
     Actuator,
+    amplifier_lag,
+    amplifier_rows,
     contact_static_curve,
     free_static_curve,
     published_model,
@@ -400,9 +402,7 @@ class TruthRig(SimulatedBench):
         # --- actuation chain after the amplifier: delay line, bandwidth ----------------------
         self._ring = [0.0] * tp.transport_delay_samples
         if tp.amplifier_bandwidth_Hz > 0.0:
-            tau = 1.0 / (2.0 * math.pi * tp.amplifier_bandwidth_Hz)
-            self._a_amp = math.exp(-ts / tau)
-            self._b_amp = tau / ts * (1.0 - self._a_amp)
+            self._a_amp, self._b_amp = amplifier_lag(ts, tp.amplifier_bandwidth_Hz)
         else:
             self._a_amp = self._b_amp = 0.0
 
@@ -561,13 +561,7 @@ class TruthRig(SimulatedBench):
         # the actuator's voltage over the tick: va = ea x + fa u (+ the input noise)
         ea, fa = ed, fd
         if amp:
-            a, b = self._a_amp, self._b_amp
-            A[i_amp] = (1.0 - a) * ed[0]
-            A[i_amp, i_amp] += a
-            B[i_amp, 0] = (1.0 - a) * fd
-            ea = (1.0 - b) * ed
-            ea[0, i_amp] += b
-            fa = (1.0 - b) * fd
+            ea, fa = amplifier_rows(A, B, i_amp, ed, fd, self._a_amp, self._b_amp)
         A[:nc, :nc] = a_c
         A[:nc] += g_v @ ea
         B[:nc] += g_v * fa

@@ -16,7 +16,7 @@ import scipy.linalg
 
 from gripperd.config import Config
 from gripperd.metrics import StepFigures, step_figures
-from gripperd.physics import StateSpace, design_model
+from gripperd.physics import StateSpace, amplifier_lag, amplifier_rows, design_model
 
 
 def with_input_delay(model: StateSpace, samples: int) -> StateSpace:
@@ -90,15 +90,8 @@ def augmented_plant(cfg: Config, base: StateSpace
     # the amplifier's output over the sample u_p = ep x + fp u
     ep, fp = ed, fd
     if amp:
-        tau = 1.0 / (2.0 * math.pi * p.amplifier_bandwidth_Hz)
-        a = math.exp(-ts / tau)
-        beta = tau / ts * (1.0 - a)
-        A[i_amp] = (1.0 - a) * ed[0]
-        A[i_amp, i_amp] += a
-        Bu[i_amp, 0] = (1.0 - a) * fd
-        ep = (1.0 - beta) * ed
-        ep[0, i_amp] += beta
-        fp = (1.0 - beta) * fd
+        a, beta = amplifier_lag(ts, p.amplifier_bandwidth_Hz)
+        ep, fp = amplifier_rows(A, Bu, i_amp, ed, fd, a, beta)
         notes.append(f"amplifier bandwidth {p.amplifier_bandwidth_Hz:g} Hz")
     A[:n0, :n0] = A0
     A[:n0] += B0 @ ep

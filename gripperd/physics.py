@@ -14,6 +14,7 @@ forces are referred to the tip by the lever ratio, so that the tangent tip stiff
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -369,6 +370,28 @@ class FTG100:
         B = np.array([[0.0], [a.lever * 2 * a.force_coefficient_N_per_V2 * v0 / ma], [0.0], [0.0]])
         C = np.array([[k0, 0.0, -k0, 0.0]])
         return StateSpace(A, B, C, None)
+
+
+def amplifier_lag(ts: float, bandwidth_Hz: float) -> tuple[float, float]:
+    """The HV amplifier as a first-order lag of ``bandwidth_Hz`` sampled at ``ts``: its state's
+    decay over one sample ``a = exp(-ts/tau)`` and the mean of its output over the sample, as a
+    weight on the new state, ``beta = tau/ts (1 - a)``."""
+    tau = 1.0 / (2.0 * math.pi * bandwidth_Hz)
+    a = math.exp(-ts / tau)
+    return a, tau / ts * (1.0 - a)
+
+
+def amplifier_rows(A: np.ndarray, B: np.ndarray, i_amp: int, ed: np.ndarray, fd: float,
+                   a: float, beta: float) -> tuple[np.ndarray, float]:
+    """The amplifier state's row ``i_amp`` of ``A`` and ``B[:, 0]``, its input the delayed command
+    ``ed x + fd u`` (``amplifier_lag``'s ``a``), written in place; returns the actuator's mean
+    voltage over the sample as ``(ep, fp)``: ``ep x + fp u``."""
+    A[i_amp] = (1.0 - a) * ed[0]
+    A[i_amp, i_amp] += a
+    B[i_amp, 0] = (1.0 - a) * fd
+    ep = (1.0 - beta) * ed
+    ep[0, i_amp] += beta
+    return ep, (1.0 - beta) * fd
 
 
 def design_model(cfg: Config) -> tuple[StateSpace, str]:
