@@ -355,15 +355,30 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
     return out
 
 
-def rtt_floor(round_trips: int) -> dict:
+def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     """The round trip's floor: `status` requests paced as (e)'s, by a client that drains
     telemetry meanwhile as (e)'s does, against a server that answers at once and publishes
     telemetry of the daemon's size and rate (bench/load.py echo: the daemon's hardening, no
-    loop), under the same load (the CPU hogs and the burst clients, on the echo's endpoints)."""
+    loop), under the same load (the CPU hogs and the burst clients, on the echo's endpoints).
+    ``beside_loop``: the bare paced 20 kHz loop (`gripperd latency-test`) holds LOOP_CPU as the
+    daemon's loop does, and the server runs on another CPU: what the machine leaves the
+    clients when one CPU is a 20 kHz loop."""
     tmp = Path(tempfile.mkdtemp(prefix="gripperd-echo-"))
     cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
+    bare = None
+    echo_cpu = LOOP_CPU
+    if beside_loop:
+        others = [c for c in CPUS if c != LOOP_CPU]
+        echo_cpu = others[0] if others else LOOP_CPU
+        cfg = tmp / "lat.toml"
+        cfg.write_text(f'extends = "{SIM}"\n[rt]\ncpu = {LOOP_CPU}\n')
+        bare = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "latency-test", "--config",
+                                 str(cfg), "--seconds", str(round_trips * RTT_INTERVAL_S + 30),
+                                 "--json"], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, cwd=ROOT)
+        time.sleep(2.0)
     proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "load.py"), "echo", cmd_ep,
-                             tlm_ep, str(LOOP_CPU)], cwd=ROOT)
+                             tlm_ep, str(echo_cpu)], cwd=ROOT)
     try:
         _wait_path(tmp / "cmd.sock", proc, 10.0)
         client = Client(cmd_ep, timeout_s=5.0)
@@ -382,9 +397,12 @@ def rtt_floor(round_trips: int) -> dict:
         sub.close()
     finally:
         devclock.stop_process(proc)
+        if bare is not None:
+            devclock.stop_process(bare)
     a = np.array(rtt)
     return {"requests": round_trips, "p50_s": float(np.percentile(a, 50)),
-            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max())}
+            "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
+            "server_cpu": echo_cpu, "beside_loop": beside_loop}
 
 
 def latency_floor(seconds: float, loaded: bool, spin_margin_s: float | None = None) -> dict:
@@ -691,7 +709,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         ("Command round trip p99 under load (host; device)",
          f"{host_load['e_rtt_p99_s'] * 1e3:.3f}; "
          f"{daemons['device_loaded'].get('e_rtt_p99_s', float('nan')) * 1e3:.3f} ms (a server "
-         f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms)",
+         f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms; "
+         f"the same on another CPU while the bare 20 kHz loop holds the loop's: "
+         f"{(floors.get('rtt_beside_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} ms)",
          "≤ 2 ms", rtt_p99_all <= 2e-3),
         ("Telemetry samples lost, all four daemon runs", f"{lost_all}", "0", lost_all == 0),
         ("Daemon RSS with mlockall in effect (host, idle)", f"{g1['VmRSS_kB'] / 1024:.1f} MiB "
@@ -793,7 +813,7 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
           "| run | missed deadlines | lateness p50 / p99 / p99.9 / max | loop thread CPU |",
           "|---|---|---|---|"]
     for key, f in floors.items():
-        if key in ("loaded", "rtt"):  # the configured margin's row, also under its margin
+        if key in ("loaded", "rtt", "rtt_beside_loop"):  # the configured margin's row, also under its margin
             continue
         if "error" in f:
             L.append(f"| {key} | {f['error']} | | |")
@@ -815,6 +835,14 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
               "CPU, libzmq's I/O threads at SCHED_FIFO 10 on the others): p50 / p99 / max "
               f"{rf['p50_s'] * 1e3:.3f} / {rf['p99_s'] * 1e3:.3f} / {rf['max_s'] * 1e3:.2f} ms. "
               "What is above it is the daemon's."]
+        rb = floors.get("rtt_beside_loop") or {}
+        if "p50_s" in rb:
+            L += ["", "The same with the bare paced loop (`gripperd latency-test`, the daemon's "
+                  f"hardening) holding CPU {LOOP_CPU} as the daemon's loop does and the server "
+                  f"on CPU {rb['server_cpu']} beside the hog: p50 / p99 / max "
+                  f"{rb['p50_s'] * 1e3:.3f} / {rb['p99_s'] * 1e3:.3f} / "
+                  f"{rb['max_s'] * 1e3:.2f} ms: what the machine leaves the clients while one "
+                  "CPU runs a 20 kHz loop."]
     elif rf:
         L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
@@ -899,6 +927,7 @@ def main() -> int:
     log("(e) the round trip's floor: a server that answers at once, loaded ...")
     try:
         floors["rtt"] = rtt_floor(100 if quick else 1000)
+        floors["rtt_beside_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True)
     except Exception as exc:
         floors["rtt"] = {"error": f"{type(exc).__name__}: {exc}"}
     daemons = {}
