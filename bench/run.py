@@ -698,7 +698,7 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         ("(a) … p99", sp(sprd, "a_p99_s") + " µs", "≤ 10 µs", sprd["a_p99_s"]["median"] <= 10e-6),
         ("(b) lockstep with the simulated rig", sp(sprd, "b_ticks_per_s", 1, "{:,.0f}")
          + " ticks/s", "≥ 100,000", sprd["b_ticks_per_s"]["median"] >= 100_000),
-        ("(c) GRIP math, fused vs numpy", sp(sprd, "c_ratio", 1, "{:.1f}") + "× cheaper", "≥ 5×",
+        ("(c) GRIP math, fused vs numpy", sp(sprd, "c_ratio", 1, "{:.2f}") + "× cheaper", "≥ 5×",
          sprd["c_ratio"]["median"] >= 5),
         ("Host clock under load: late ticks", f"{100 * late_rate:.3f} %, "
          f"{100 * hk_late / max(1, host_load['d_loop']['ticks']):.3f} % made late by the "
@@ -767,7 +767,7 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"| (c) GRIP math: fused vs numpy, median of {c.get('rounds', 1)} alternating rounds "
         f"(first run {c['fused_step_s'] * US:.2f} vs {c['numpy_step_s'] * US:.2f} µs, its "
         f"rounds {c.get('ratio_min', c['ratio']):.1f}–{c.get('ratio_max', c['ratio']):.1f}×) | "
-        f"{sp(sprd, 'c_ratio', 1, '{:.1f}')}× |",
+        f"{sp(sprd, 'c_ratio', 1, '{:.2f}')}× |",
         f"| (c) whole tick p50, numpy math / fused | "
         f"{sp(sprd, 'c_tick_ratio_p50', 1, '{:.1f}')}× |",
         "",
@@ -813,7 +813,8 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
           "| run | missed deadlines | lateness p50 / p99 / p99.9 / max | loop thread CPU |",
           "|---|---|---|---|"]
     for key, f in floors.items():
-        if key in ("loaded", "rtt", "rtt_beside_loop"):  # the configured margin's row, also under its margin
+        # the configured margin's row (also under its margin), and the round trips: elsewhere
+        if key in ("loaded", "rtt", "rtt_beside_loop"):
             continue
         if "error" in f:
             L.append(f"| {key} | {f['error']} | | |")
