@@ -74,9 +74,11 @@ def test_sigkill_while_gripping_then_restart_five_times(tmp_path: Path,
     """Row 3: after a SIGKILL the DAQ is left streaming (maybe armed); the next start sent
     CONFIGURE without STOP first and died 'DAQ refused CONFIGURE: BAD_STATE' (rc 2), so
     Restart=on-failure became a restart loop.  Now connect() stops and disarms first.  (The
-    emulator runs in this process: a generous stall time-out, so that a busy test process
-    cannot pass for a stalled DAQ; stalls have their own test.)"""
-    cfg = bench_config(tmp_path, emulator, daq_extra="stall_timeout_s = 1.0\n")
+    emulator runs in this process: generous stall, watchdog and acknowledgement time-outs, so
+    that a busy test process cannot pass for a stalled or tripped DAQ; stalls and trips have
+    their own tests.  The watchdog still trips after each SIGKILL, long before the restart.)"""
+    cfg = bench_config(tmp_path, emulator, daq_extra="stall_timeout_s = 1.0\nwatchdog_ms = 500\n"
+                                                     "command_timeout_s = 2.0\n")
     times = []
     for i in range(5):
         proc, took = start_daemon(cfg)
@@ -86,7 +88,12 @@ def test_sigkill_while_gripping_then_restart_five_times(tmp_path: Path,
             s = client.request("status")
             assert s["state"] == "IDLE" and s["fault"] == "NONE", (i, s)
             client.request("grip", force_N=10e-6)
-            s = _wait_state(client, "GRIP")
+            try:
+                s = _wait_state(client, "GRIP")
+            except AssertionError as exc:  # what the daemon said, for the reader of the failure
+                proc.kill()
+                raise AssertionError(f"start {i + 1}: {exc}; the daemon's log ends: "
+                                     f"{proc.communicate(timeout=10)[1][-3000:]}") from None
             assert s["voltage_V"] > 10.0 and emulator.streaming and emulator.armed
         finally:
             client.close()
