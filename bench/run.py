@@ -355,6 +355,22 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
     return out
 
 
+def start_bare_loop(seconds: float, spin_margin_s: float | None = None,
+                    quiet: bool = False) -> subprocess.Popen:
+    """`gripperd latency-test --json` on LOOP_CPU with the daemon's hardening (the bare paced
+    loop) for ``seconds``; its JSON on stdout unless ``quiet``."""
+    tmp = Path(tempfile.mkdtemp(prefix="gripperd-lat-"))
+    cfg = tmp / "lat.toml"
+    text = f'extends = "{SIM}"\n[rt]\ncpu = {LOOP_CPU}\n'
+    if spin_margin_s is not None:
+        text += f"[loop]\nspin_margin_s = {spin_margin_s}\n"
+    cfg.write_text(text)
+    out = subprocess.DEVNULL if quiet else subprocess.PIPE
+    return subprocess.Popen([sys.executable, "-m", "gripperd.cli", "latency-test", "--config",
+                             str(cfg), "--seconds", str(seconds), "--json"], stdout=out,
+                            stderr=out, text=True, cwd=ROOT)
+
+
 def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     """The round trip's floor: `status` requests paced as (e)'s, by a client that drains
     telemetry meanwhile as (e)'s does, against a server that answers at once and publishes
@@ -370,12 +386,7 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     if beside_loop:
         others = [c for c in CPUS if c != LOOP_CPU]
         echo_cpu = others[0] if others else LOOP_CPU
-        cfg = tmp / "lat.toml"
-        cfg.write_text(f'extends = "{SIM}"\n[rt]\ncpu = {LOOP_CPU}\n')
-        bare = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "latency-test", "--config",
-                                 str(cfg), "--seconds", str(round_trips * RTT_INTERVAL_S + 30),
-                                 "--json"], stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, cwd=ROOT)
+        bare = start_bare_loop(round_trips * RTT_INTERVAL_S + 30, quiet=True)
         time.sleep(2.0)
     proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "load.py"), "echo", cmd_ep,
                              tlm_ep, str(echo_cpu)], cwd=ROOT)
@@ -408,19 +419,10 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
 def latency_floor(seconds: float, loaded: bool, spin_margin_s: float | None = None) -> dict:
     """`gripperd latency-test` on LOOP_CPU with the daemon's hardening (the bare paced loop),
     idle or beside the CPU hogs."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-lat-"))
-    cfg = tmp / "lat.toml"
-    text = f'extends = "{SIM}"\n[rt]\ncpu = {LOOP_CPU}\n'
-    if spin_margin_s is not None:
-        text += f"[loop]\nspin_margin_s = {spin_margin_s}\n"
-    cfg.write_text(text)
     with contextlib.ExitStack() as stack:
         if loaded:
             stack.enter_context(loadgen.Load([c for c in CPUS if c != LOOP_CPU] or CPUS))
-        proc = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "latency-test",
-                                 "--config", str(cfg), "--seconds", str(seconds), "--json"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                cwd=ROOT)
+        proc = start_bare_loop(seconds, spin_margin_s)
         time.sleep(min(3.0, seconds / 4))
         k0 = loadgen.snapshot(proc.pid)
         time.sleep(seconds / 2)
