@@ -593,16 +593,15 @@ class Daemon:
 
     def _handle(self, raw: bytes, ident: bytes = b"") -> bytes:
         self.counters.commands += 1
+        m = _STATUS_REQUEST.fullmatch(raw)  # the most frequent request, in its usual form
         if not self.limits.allow(ident, time.monotonic()):
             self.counters.rate_limited += 1
             if self.limits.alarm_raised:  # status must show COMMAND_ABUSE from now on (a
                 self._status_cache = None  # refusal that changes no alarm keeps the cache)
-            m = _STATUS_REQUEST.fullmatch(raw)
             if m is not None:  # a flood's usual request: its reply without a parse
                 return b'{"v": 1, "id": ' + m[1] + self._rate_limited_tail
             return reply_error(request_id_of(raw), "rate_limited", self._rate_limited_message)
-        m = _STATUS_REQUEST.fullmatch(raw)
-        if m is not None:  # the most frequent request, in its usual form
+        if m is not None:
             return b'{"v": 1, "id": ' + m[1] + b', "ok": true, ' + self._status_body()[1:]
         try:
             req = parse_request(raw)
