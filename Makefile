@@ -6,10 +6,14 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test lint bench soak clean install-service schemas
 
-$(STAMP): pyproject.toml
+# the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec);
+# without a C compiler it is left out and the driver runs its Python core (drivers/daq_core.py)
+$(STAMP): pyproject.toml drivers/_daqcore.c firmware/src/proto.c firmware/include/daqfw/proto.h
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	rm -f drivers/_daqcore.*.so
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	@$(BIN)/python -c "from gripperd.drivers import daq_core; print('DAQ driver core:', daq_core.CORE)"
 	@touch $(STAMP)
 
 demo: $(STAMP)

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from gripperd.config import Config, load_config
+from gripperd.drivers import daq_core
 from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq import CATCH_UP_MAX_S
 from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
@@ -164,14 +165,17 @@ def gripping(cfg: Config) -> LockstepHarness:
     return b
 
 
-def driver_rig(cfg: Config, link: Any, daq_mod: Any = None) -> tuple[Rig, Any]:
+def driver_rig(cfg: Config, link: Any, daq_mod: Any = None,
+               core: str = "default") -> tuple[Rig, Any]:
     """The bench rig's clock, readout and amplifier on ``link`` (a serial factory), through
-    ``daq_mod`` (drivers.daq, or the baseline's)."""
+    ``daq_mod`` (drivers.daq, or the baseline's), on its default core or ("python") the
+    Python one."""
     if daq_mod is None:
         from gripperd.drivers import daq as daq_mod
     hw = cfg.hardware
     hv_max = min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V)
-    daq = daq_mod.SerialDaq(hw.daq, hv_max_V=hv_max,
+    cls = daq_mod.PySerialDaq if core == "python" else daq_mod.SerialDaq
+    daq = cls(hw.daq, hv_max_V=hv_max,
                             gain_V_per_V=hw.amplifier.gain_V_per_V,
                             adc_range_V=(cfg.readout.adc_min_V, cfg.readout.adc_max_V),
                             serial_factory=link)
@@ -309,21 +313,26 @@ def plain_mean_s(engine: Any, n: int) -> float:
         return (time.perf_counter() - t0) / n
 
 
-def bench_null(cfg: Config, n: int) -> dict[str, Any]:
-    """The simulated-rig path without plant, with the bench design, instrumented the same way."""
+def bench_null(cfg: Config, n: int, blocks: tuple[int, ...] = (1, 4, 20)) -> dict[str, Any]:
+    """The simulated-rig path without plant, with the bench design, instrumented the same way;
+    ``block``: its ticks summed over blocks of each size as the bench path's are (the same
+    aggregation on both sides of a ratio)."""
     b = gripping(cfg)
     eng = b.engine
     eng.rig = null_rig(b.rig.readout.read_vout())
     run_stamped(eng, n // 10)
     ns = run_stamped(eng, n)
-    out = {"tick": figures(ns), "plain_mean_s": plain_mean_s(eng, n)}
+    out = {"tick": figures(ns), "plain_mean_s": plain_mean_s(eng, n),
+           "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks}}
     out["instrumentation_s"] = out["tick"]["mean_s"] - out["plain_mean_s"]
     assert eng.sup.state == State.GRIP
     return out
 
 
-def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None) -> dict[str, Any]:
-    """The whole tick through the driver against the scripted link."""
+def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None,
+                   core: str = "default") -> dict[str, Any]:
+    """The whole tick through the driver against the scripted link (``core`` "python": the
+    driver on its Python core, drivers/daq_core.py)."""
     b = gripping(cfg)
     eng = b.engine
     vout = b.rig.readout.read_vout()
@@ -334,7 +343,7 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None) -> dict
     link = ScriptedLink(block=block, frames=frames, delay=cfg.design.transport_delay_samples,
                         vout_code=dp.volts_to_code(vout, cfg.readout.adc_min_V,
                                                    cfg.readout.adc_max_V))
-    rig, daq = driver_rig(cfg, link, daq_mod)
+    rig, daq = driver_rig(cfg, link, daq_mod, core)
     eng.rig = rig
     eng.sup.amp = rig.amplifier
     rig.amplifier.enable()
@@ -443,13 +452,16 @@ def bench_all(n: int, blocks: tuple[int, ...] = (1, 4, 20), emu_n: int | None = 
     out: dict[str, Any] = {"blocks": list(blocks)}
     cfg4 = rig_config(4)
     log("  the simulated-rig path without plant, bench design ...")
-    out["null"] = bench_null(cfg4, n)
+    out["null"] = bench_null(cfg4, n, blocks)
     base = baseline_daq()
-    out["scripted"], out["baseline"], out["emulator"] = {}, {}, {}
+    out["scripted"], out["python_core"], out["baseline"], out["emulator"] = {}, {}, {}, {}
     for blk in blocks:
         cfg = rig_config(blk)
         log(f"  scripted link, {blk}-sample blocks ...")
         out["scripted"][blk] = bench_scripted(cfg, n, blk)
+        if daq_core.CORE == "c":
+            log(f"  scripted link, {blk}-sample blocks, the driver's Python core ...")
+            out["python_core"][blk] = bench_scripted(cfg, n // 2, blk, core="python")
         if base is not None:
             log(f"  scripted link, {blk}-sample blocks, the driver of {BASELINE_REV} ...")
             out["baseline"][blk] = bench_scripted(cfg, n // 4, blk, base)
@@ -460,6 +472,7 @@ def bench_all(n: int, blocks: tuple[int, ...] = (1, 4, 20), emu_n: int | None = 
         except Exception as exc:  # reported, not fatal: the emulator is someone else's moving part
             out["emulator"][blk] = {"block": blk, "error": f"{type(exc).__name__}: {exc}"}
     out["baseline_rev"] = BASELINE_REV if base is not None else None
+    out["core"] = daq_core.CORE
     return out
 
 

@@ -480,6 +480,17 @@ def short_key_figures(r: dict) -> dict[str, float]:
                 out[f"h_{blk}_ratio_{q}"] = s["block_tick"][q] / null[q]
                 out[f"h_{blk}_tickratio_{q}"] = s["tick"][q] / null[q]
             out[f"h_{blk}_mean_ratio"] = s["plain_mean_s"] / h["null"]["plain_mean_s"]
+            nb = h["null"].get("block", {}).get(blk)
+            if nb is not None:  # the null rig's ticks summed over the same blocks
+                for q in ("p50_s", "p99_s"):
+                    out[f"h_{blk}_nullblock_{q}"] = nb[q]
+                    out[f"h_{blk}_sameratio_{q}"] = s["block_tick"][q] / nb[q]
+        for blk, s in h.get("python_core", {}).items():
+            nb = h["null"]["block"][blk]
+            for q in ("p50_s", "p99_s"):
+                out[f"h_{blk}_py_block_{q}"] = s["block_tick"][q]
+                out[f"h_{blk}_py_sameratio_{q}"] = s["block_tick"][q] / nb[q]
+            out[f"h_{blk}_py_mean_s"] = s["plain_mean_s"]
         for blk, s in h.get("baseline", {}).items():
             out[f"h_{blk}_before_block_p50_s"] = s["block_tick"]["p50_s"]
             out[f"h_{blk}_before_block_p99_s"] = s["block_tick"]["p99_s"]
@@ -506,6 +517,7 @@ def machine() -> dict:
         "virtual_machine": hyp, "rt_bandwidth": loadgen.rt_throttling(),
         "python": platform.python_version(), "numpy": np.__version__,
         "cobs_codec": __import__("gripperd.drivers.cobs", fromlist=["CODEC"]).CODEC,
+        "daq_core": __import__("gripperd.drivers.daq_core", fromlist=["CORE"]).CORE,
         "load_avg": os.getloadavg(), "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "loop_config": {"spin_margin_s": sim.loop.spin_margin_s,
                         "poll_every_ticks": sim.api.poll_every_ticks,
@@ -619,19 +631,47 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
         "Scripted link (in-process, pre-encoded DATA frames, OUTPUT frames swallowed): the "
         "driver's own cost.",
         "",
-        "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ratio to null, "
-        "per block p50 / p99 | per tick p50 / p99 | mean ratio |",
-        "|---|---|---|---|---|---|",
+        f"The driver runs on its {h0.get('core', 'python')} core (drivers/daq_core.py). *Ratio, "
+        "same blocks*: per block against the null rig's ticks summed over blocks of the same "
+        "size (the acceptance figure: at p99 both sides then hold the telemetry hand-off, every "
+        "200 ticks, in the same share of blocks); *per block / null tick*: against the null "
+        "rig's single ticks.",
+        "",
+        "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | null rig per "
+        "block p50 / p99 (µs) | ratio, same blocks, p50 / p99 | per block / null tick, p50 / "
+        "p99 | per tick p50 / p99 | mean ratio |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for blk in h0["blocks"]:
         L.append(f"| {blk} | {sp(sprd, f'h_{blk}_tick_p50_s')} / {sp(sprd, f'h_{blk}_tick_p99_s')}"
                  f" / {sp(sprd, f'h_{blk}_tick_p999_s')} / {sp(sprd, f'h_{blk}_tick_max_s')} | "
                  f"{sp(sprd, f'h_{blk}_block_p50_s')} / {sp(sprd, f'h_{blk}_block_p99_s')} | "
+                 f"{sp(sprd, f'h_{blk}_nullblock_p50_s')} / "
+                 f"{sp(sprd, f'h_{blk}_nullblock_p99_s')} | "
+                 f"{sp(sprd, f'h_{blk}_sameratio_p50_s', 1, '{:.2f}')}× / "
+                 f"{sp(sprd, f'h_{blk}_sameratio_p99_s', 1, '{:.2f}')}× | "
                  f"{sp(sprd, f'h_{blk}_ratio_p50_s', 1)}× / "
                  f"{sp(sprd, f'h_{blk}_ratio_p99_s', 1)}× | "
                  f"{sp(sprd, f'h_{blk}_tickratio_p50_s', 1)}× / "
                  f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× | "
                  f"{sp(sprd, f'h_{blk}_mean_ratio', 1)}× |")
+    if h0.get("python_core"):
+        L += [
+            "",
+            "The same driver on its Python core (`PySerialDaq`: the reference the C core is "
+            "tested against, and what runs where no C compiler built the extension), same run, "
+            "same scripted link:",
+            "",
+            "| block | Python core: per block p50 / p99 (µs) | ratio, same blocks, p50 / p99 | "
+            "mean (µs) | C core: mean (µs) |",
+            "|---|---|---|---|---|",
+        ]
+        for blk in h0["python_core"]:
+            L.append(f"| {blk} | {sp(sprd, f'h_{blk}_py_block_p50_s')} / "
+                     f"{sp(sprd, f'h_{blk}_py_block_p99_s')} | "
+                     f"{sp(sprd, f'h_{blk}_py_sameratio_p50_s', 1, '{:.2f}')}× / "
+                     f"{sp(sprd, f'h_{blk}_py_sameratio_p99_s', 1, '{:.2f}')}× | "
+                     f"{sp(sprd, f'h_{blk}_py_mean_s')} | {sp(sprd, f'h_{blk}_after_mean_s')} |")
     if h0.get("baseline"):
         L += [
             "",
@@ -684,15 +724,20 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
     rtt_p99_all = max(host_load["e_rtt_p99_s"], daemons["device_loaded"].get("e_rtt_p99_s", 0))
     lost_all = sum(d.get("f_lost", 0) for d in daemons.values())
     n_rep = len(runs)
-    h_ok = "h_4_ratio_p50_s" in sprd
+    h_ok = "h_4_sameratio_p50_s" in sprd
     rows = [
         ("Bench path, scripted link, 4-sample blocks: whole tick incl. driver / null-rig tick, "
-         "per block (p50; p99)", f"{sp(sprd, 'h_4_ratio_p50_s', 1, '{:.2f}')}×; "
-         f"{sp(sprd, 'h_4_ratio_p99_s', 1, '{:.2f}')}×", "≤ 1.5×",
-         sprd["h_4_ratio_p50_s"]["median"] <= 1.5 and sprd["h_4_ratio_p99_s"]["median"] <= 1.5)
+         "both per block of 4 ticks (p50; p99)",
+         f"{sp(sprd, 'h_4_sameratio_p50_s', 1, '{:.2f}')}×; "
+         f"{sp(sprd, 'h_4_sameratio_p99_s', 1, '{:.2f}')}×", "≤ 1.5×",
+         sprd["h_4_sameratio_p50_s"]["median"] <= 1.5
+         and sprd["h_4_sameratio_p99_s"]["median"] <= 1.5)
         if h_ok else ("Bench path, scripted link, 4-sample blocks", f"failed: {h0.get('error')}",
                       "≤ 1.5×", False),
-        ("… the same per single tick (p50; p99: the refill tick, 1 in 4)",
+        ("… per block against the null rig's single tick (p50; p99)",
+         f"{sp(sprd, 'h_4_ratio_p50_s', 1, '{:.2f}')}×; "
+         f"{sp(sprd, 'h_4_ratio_p99_s', 1, '{:.2f}')}×" if h_ok else "-", "—", None),
+        ("… per single tick (p50; p99: the refill tick, 1 in 4)",
          f"{sp(sprd, 'h_4_tickratio_p50_s', 1, '{:.2f}')}×; "
          f"{sp(sprd, 'h_4_tickratio_p99_s', 1, '{:.2f}')}×" if h_ok else "-", "—", None),
         ("(a) simulated-rig tick compute p50, no plant", sp(sprd, "a_p50_s") + " µs", "≤ 5 µs",
@@ -737,7 +782,8 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"Linux {m['kernel']} ({'PREEMPT_RT' if m['preempt_rt'] else 'not PREEMPT_RT'}; "
         f"{m['kernel_version']}), RT bandwidth {rtb['sched_rt_runtime_us']} of "
         f"{rtb['sched_rt_period_us']} µs, Python {m['python']}, numpy {m['numpy']}, COBS codec "
-        f"{m['cobs_codec']}; load average at start {m['load_avg'][0]:.2f} / "
+        f"{m['cobs_codec']}, DAQ driver core {m.get('daq_core', 'python')}; "
+        f"load average at start {m['load_avg'][0]:.2f} / "
         f"{m['load_avg'][1]:.2f} / {m['load_avg'][2]:.2f}; {m['date']}; `make bench` took "
         f"{wall_s / 60:.1f} min.",
         "",

@@ -44,6 +44,7 @@ from typing import Any
 import serial
 
 from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_core import Core, PyCore
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, CODE_SPAN, NO_INDEX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
@@ -52,31 +53,23 @@ from gripperd.drivers.hwconfig import DaqParams
 
 SerialFactory = Callable[..., Any]
 POLL_S = 0.005
+"""Longest single blocking read; the stall deadline and heartbeats are checked between reads."""
 WAIT_SLICE_S = 0.005
 """While no sample arrives, ``wait_hook`` is called this often (the stall deadline still
 holds)."""
-"""Longest single blocking read; the stall deadline and heartbeats are checked between reads."""
 WRITE_TIMEOUT_S = 0.2
 RECONNECT_POLL_S = 0.01
-CATCH_UP_MAX_S = 0.5  # the longest the first refill drains a backlog (``_catch_up``)
-DRIFT_ALLOWANCE = 1e-3
-"""How fast (s/s) the arrival reference may rise: device and host clocks drift apart."""
 """While disconnected, ``wait`` sleeps at most this long before raising again."""
-MAX_OUTPUTS_PER_FRAME = 200
+CATCH_UP_MAX_S = 0.5  # the longest the first refill drains a backlog (``_catch_up``)
 _HALF, _FULL = 1 << 31, 1 << 32
 # plain ints for the per-frame path (IntFlag/IntEnum operators are slow)
 _ARMED, _TRIPPED, _FAULT = int(Flag.ARMED), int(Flag.WATCHDOG_TRIPPED), int(Flag.FAULT)
-_LATE, _CLAMPED, _OVERRUN = int(Flag.OUTPUT_LATE), int(Flag.OUTPUT_CLAMPED), int(Flag.TX_OVERRUN)
-_ECHO = int(Flag.ECHO_VALID)
 _T_DATA, _T_ACK, _T_STATUS, _T_ID, _T_HB = (int(T.DATA), int(T.ACK), int(T.STATUS), int(T.ID),
                                             int(T.HEARTBEAT))
 
 
 _Block = tuple[int, int, int, tuple[int, ...], tuple[int, ...]]
-_unpack_data_full = dp.DATA_FULL.unpack_from
 _DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
-_CODES, _CODES_AT = dp.CODES, dp.DATA_CODES_AT
-_pack_code, _OUT_AT, _output_frame_into = dp.PACK_CODE, dp.OUTPUT_CODES_AT, dp.output_frame_into
 
 
 def _unwrap(idx32: int, ref: int) -> int:
@@ -139,8 +132,9 @@ class DaqStats:
         return out
 
 
-class SerialDaq:
-    """The DAQ link: handshake, stream, outputs, faults.  One instance per port."""
+class _SerialDaqLink:
+    """The DAQ link: handshake, stream, outputs, faults; the per-sample and per-frame path is
+    the core's (drivers/daq_core.py).  One instance per port: ``SerialDaq``."""
 
     def __init__(self, params: DaqParams, *, hv_max_V: float, gain_V_per_V: float,
                  adc_range_V: tuple[float, float] | None = None,
@@ -326,8 +320,15 @@ class SerialDaq:
     # ------------------------------------------------------------------ receiving
     def _pump(self, block: bool) -> None:
         data = self._read(block)
-        if data:
-            for raw in self.decoder.feed_raw(data):
+        if not data:
+            return
+        try:
+            if self._take(data):  # the usual read: one whole DATA frame, the core's
+                return
+        except dp.ProtocolError:
+            self.decoder.stats.malformed += 1
+            return
+        for raw in self.decoder.feed_raw(data):
                 try:
                     if raw[1] == _T_DATA and len(raw) >= _DATA_MIN:
                         self._on_data(raw)
@@ -378,69 +379,6 @@ class SerialDaq:
             self._id_frame = dp.Identity.unpack(f.payload)
         elif t != _T_HB:
             self.stats.unknown_frames += 1
-
-    def _on_data(self, raw: bytes) -> None:
-        """A checked raw DATA frame (``Decoder.feed_raw``): header and head in one unpack, the
-        codes in one more; the frame is queued as it is, converted sample by sample as the loop
-        consumes it (``next_sample``)."""
-        (_, _, seq, idx, n, flags, ch, _, tag, applied, _code) = _unpack_data_full(raw)
-        # the device state, as _device_state (inlined: this runs once per block)
-        st = self.stats
-        rx = self._rx_seq
-        if rx is not None:
-            gap = (seq - rx - 1) & 0xFFFF
-            if gap:
-                st.seq_gaps += gap
-        self._rx_seq = seq
-        self.device_flags = flags
-        if (self.armed and flags & _TRIPPED) or (self._arm_confirmed and not flags & _ARMED):
-            self._rx_seq = rx
-            self._device_state(seq, flags)
-        k = n * ch
-        if ch == 0 or len(raw) != _DATA_MIN + 2 * k:
-            raise dp.ProtocolError(f"DATA of {n} samples x {ch} channels needs "
-                                   f"{dp.DATA_HEAD.size + 2 * k} payload bytes, got "
-                                   f"{len(raw) - _DATA_MIN + dp.DATA_HEAD.size}")
-        exp = self._expect_idx
-        if exp is None:
-            first = idx
-        else:
-            first = exp + ((idx - exp + _HALF) % _FULL) - _HALF
-            if not self._skip_backlog:
-                if first > exp:
-                    st.lost_samples += first - exp
-                    st.lost_spans += 1
-                elif first < exp:
-                    st.out_of_order += 1
-                    return
-        self._expect_idx = first + n
-        if n == 0:
-            return
-        codes = _CODES[k](raw, _CODES_AT)
-        c0 = codes[0::ch] if ch > 1 else codes
-        self._in_frames.append((first, n, ch, codes, c0))
-        p = self.period_s
-        obs = self._t_read - (first + n) * p
-        ref = self._t_ref
-        if ref is None or obs < ref + n * p * DRIFT_ALLOWANCE:
-            self._t_ref = obs
-        else:
-            self._t_ref = ref + n * p * DRIFT_ALLOWANCE
-            if obs - ref > n * p:
-                st.late_arrival_frames += 1
-        if CODE_MAX in c0 or CODE_MIN in c0:
-            st.saturated_samples += c0.count(CODE_MAX) + c0.count(CODE_MIN)
-        if flags & (_LATE | _CLAMPED | _OVERRUN):
-            st.late_output_frames += bool(flags & _LATE)
-            st.clamped_output_frames += bool(flags & _CLAMPED)
-            st.tx_overrun_frames += bool(flags & _OVERRUN)
-        if flags & _ECHO:
-            tag = first + ((tag - first + _HALF) % _FULL) - _HALF
-            d = first + ((applied - first + _HALF) % _FULL) - _HALF - tag
-            if self._measuring:
-                self._echoes.append((tag, d))
-            elif self.delay_samples >= 0 and d != self.delay_samples:
-                st.delay_mismatch_frames += 1
 
     # ------------------------------------------------------------------ commands
     def _cmd_frame(self, opcode: int, args: bytes = b"") -> tuple[int, bytes]:
@@ -663,27 +601,6 @@ class SerialDaq:
         self._close_port()
 
     # ------------------------------------------------------------------ outputs
-    def queue_output(self, code: int) -> None:
-        """Queue an amplifier-input DAC code for the current sample (the last write in a tick
-        wins); sent by ``flush`` as one OUTPUT frame per run of consecutive tags.  The code is
-        packed straight into the frame buffer: no per-sample object."""
-        tag = self.cur_id
-        n = self._q_n
-        if n:
-            nxt = self._q_first + n
-            if tag == nxt:
-                if n < MAX_OUTPUTS_PER_FRAME:
-                    _pack_code(self._obuf, _OUT_AT + 2 * n, code)
-                    self._q_n = n + 1
-                    return
-            elif tag == nxt - 1:
-                _pack_code(self._obuf, _OUT_AT + 2 * n - 2, code)
-                return
-            self._q_runs.append((self._q_first, n, bytes(self._obuf[_OUT_AT:_OUT_AT + 2 * n])))
-        self._q_first = tag
-        _pack_code(self._obuf, _OUT_AT, code)
-        self._q_n = 1
-
     def _drop_outputs(self) -> None:
         self._q_n = 0
         self._q_runs = []
@@ -697,7 +614,7 @@ class SerialDaq:
         if n and not self._q_runs:  # the steady state: one run, one frame
             seq = self._tx_seq
             self._tx_seq = (seq + 1) & 0xFFFF
-            data = _output_frame_into(self._obuf, seq, self._q_first, n)
+            data = self._output_frame(seq, self._q_first, n)
             st = self.stats
             st.output_frames += 1
             st.outputs_sent += n
@@ -713,7 +630,7 @@ class SerialDaq:
             if n:
                 seq = self._tx_seq
                 self._tx_seq = (seq + 1) & 0xFFFF
-                buf += _output_frame_into(self._obuf, seq, self._q_first, n)
+                buf += self._output_frame(seq, self._q_first, n)
                 self.stats.output_frames += 1
                 self.stats.outputs_sent += n
             self._drop_outputs()
@@ -729,19 +646,6 @@ class SerialDaq:
         self.stats.heartbeats_sent += 1
 
     # ------------------------------------------------------------------ the clock's side
-    def next_sample(self) -> int:
-        """Advance to the next sample (reading a block when the buffer is empty); returns the
-        loop's tick index."""
-        j = self._j + 1
-        if j >= self._fn:
-            self._next_frame()
-            j = 0
-        self._j = j
-        cur = self._f0 + j
-        self.cur_id = cur
-        self.vout = self._lo0 + (self._c0[j] + 32768) * self._lsb0
-        return cur + self._k_off  # type: ignore[operator]
-
     @property
     def _i(self) -> int:
         """The current sample's place in the samples of the last refill (diagnostics, tests)."""
@@ -751,27 +655,6 @@ class SerialDaq:
     def _len(self) -> int:
         """The samples of the last refill (0 after a discard)."""
         return sum(b[1] for b in self._frames) if self._fn else 0
-
-    def _next_frame(self) -> None:
-        """The next frame of the last refill, or a refill (blocking for the next block)."""
-        fi = self._fi + 1
-        if fi >= len(self._frames):
-            self._refill()
-            fi = 0
-        self._fi = fi
-        self._f0, self._fn, self._ch, self._codes, self._c0 = self._frames[fi]
-        self._blate = (self._last - self._f0 - self._fn + 1) * self.period_s
-
-    def lateness_s(self) -> float:
-        """How late the current sample is handled: now minus the time it was due, i.e. the
-        earliest observed arrival of its frame plus one period per sample before it in the
-        frame (the host may process a block at the sample rate); 0 when early."""
-        late = self._now() - (self._ref + (self._f0 + self._fn + self._j) * self.period_s)
-        return late if late > 0.0 else 0.0
-
-    def backlog_s(self) -> float:
-        """Samples already received beyond the current sample's frame, times the period."""
-        return self._blate
 
     @property
     def host_paced(self) -> bool:
@@ -808,20 +691,12 @@ class SerialDaq:
             fault, self._fault = self._fault, None
             raise fault
         self.flush()
-        deadline = now + self.params.stall_timeout_s
-        hook, next_call = self.wait_hook, now + WAIT_SLICE_S
-        while not self._in_frames:
+        if self._in_frames:  # read already (by the catch-up): take what else came
+            self._pump(block=False)
+        else:  # all the link holds in one read, or the first byte and what came with it
             self._pump(block=True)
             if not self._in_frames:
-                t = self._now()
-                if t > deadline:
-                    self.stats.stalls += 1
-                    raise DriverError(f"DAQ stream stalled: no sample for "
-                                      f"{self.params.stall_timeout_s:g} s")
-                if hook is not None and t >= next_call:  # the caller's housekeeping, then on
-                    next_call = t + WAIT_SLICE_S
-                    hook(t - now)
-        self._pump(block=False)
+                self._await_frames(now)
         frames = self._in_frames
         self._in_frames = []
         if self._skip_backlog:
@@ -845,6 +720,23 @@ class SerialDaq:
             self._k_off = self._next_k - frames[0][0]
         if self._progress_pending:
             self.flush()
+
+    def _await_frames(self, t0: float) -> None:
+        """Read until a DATA frame has come (the refill's first read gave none): the caller's
+        housekeeping (``wait_hook``) every WAIT_SLICE_S meanwhile, ``DriverError`` after
+        ``stall_timeout_s`` since ``t0``."""
+        deadline = t0 + self.params.stall_timeout_s
+        hook, next_call = self.wait_hook, t0 + WAIT_SLICE_S
+        while not self._in_frames:
+            t = self._now()
+            if t > deadline:
+                self.stats.stalls += 1
+                raise DriverError(f"DAQ stream stalled: no sample for "
+                                  f"{self.params.stall_timeout_s:g} s")
+            if hook is not None and t >= next_call:  # the caller's housekeeping, then on
+                next_call = t + WAIT_SLICE_S
+                hook(t - t0)
+            self._pump(block=True)
 
     def _catch_up(self, frames: list[_Block]) -> list[_Block]:
         """The first refill after a (re)start or a discard: read what the link still holds
@@ -912,6 +804,14 @@ class SerialDaq:
             raise self._fatal
 
 
+class SerialDaq(_SerialDaqLink, Core):
+    """The DAQ link over a serial port, on the fastest core built (``daq_core.CORE``)."""
+
+
+class PySerialDaq(_SerialDaqLink, PyCore):
+    """The same on the pure-Python core: the reference the C core is held to (tests)."""
+
+
 def _op_name(op: int) -> str:
     try:
         return Opcode(op).name
@@ -950,6 +850,4 @@ class DaqReadout:
             raise DriverError("the DAQ must be identified before its readout is used")
         self._daq = daq
         self.adc_min_V, self.adc_max_V = (float(v) for v in daq.info.adc_ranges_V[0])
-
-    def read_vout(self) -> float:
-        return self._daq.vout
+        self.read_vout: Callable[[], float] = daq.read_vout

@@ -113,7 +113,11 @@ fi
 # build from a copy, so that no root-owned build/ or *.egg-info is left in the checkout
 stage=$work/src
 run mkdir "$stage"
-run cp -r "$SRC/pyproject.toml" "$SRC/README.md" "$SRC/gripperd" "$SRC/drivers" "$stage/"
+run cp -r "$SRC/pyproject.toml" "$SRC/README.md" "$SRC/gripperd" "$SRC/drivers" "$SRC/config" \
+    "$stage/"
+# the DAQ driver's C core is built with the firmware's frame codec (firmware/src/proto.c)
+run mkdir "$stage/firmware"
+run cp -r "$SRC/firmware/src" "$SRC/firmware/include" "$stage/firmware/"
 run find "$stage" -name __pycache__ -prune -exec rm -rf {} +
 run "$VENV/bin/python" -m pip install --quiet --upgrade pip
 run "$VENV/bin/python" -m pip install --quiet "$stage"

@@ -11,10 +11,10 @@ import pytest
 import serial
 
 from gripperd.config import ConfigError, load_config
+from gripperd.drivers import daq_core, hal
 from gripperd.drivers import daq_protocol as dp
-from gripperd.drivers import hal
 from gripperd.drivers.bench import open_bench_rig
-from gripperd.drivers.daq import DaqReadout, DeviceClock, SerialDaq
+from gripperd.drivers.daq import DaqReadout, DeviceClock, PySerialDaq, SerialDaq
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
@@ -27,6 +27,17 @@ from tests.serial_fakes import FakeClock, FakeFirmware, ScriptedSerial, frame
 
 RIG = ROOT / "config" / "rig.toml"
 P = 1 / 20000
+
+
+@pytest.fixture(autouse=True, params=["c", "python"])
+def core(request, monkeypatch):
+    """Every test here on both cores of the driver (drivers/daq_core.py): ``SerialDaq`` is the
+    C one where it is built, ``PySerialDaq`` the Python reference."""
+    if request.param == "c" and not issubclass(SerialDaq, daq_core.CCore or ()):
+        pytest.skip("the C core is not built")
+    cls = SerialDaq if request.param == "c" else PySerialDaq
+    monkeypatch.setitem(globals(), "SerialDaq", cls)
+    return request.param
 
 
 @pytest.fixture(scope="module")

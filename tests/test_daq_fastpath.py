@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from gripperd.drivers import cobs
 from gripperd.drivers import daq_protocol as dp
-from gripperd.drivers.daq import MAX_OUTPUTS_PER_FRAME
+from gripperd.drivers.daq_core import MAX_OUTPUTS_PER_FRAME
 from gripperd.drivers.daq_protocol import FrameType as T
 from tests.serial_fakes import FakeClock, FakeFirmware
 from tests.test_daq import make

@@ -1,0 +1,645 @@
+/* The DAQ driver's per-sample and per-frame path in C: gripperd.drivers._daqcore.
+ *
+ * ``Core`` is the base class of ``SerialDaq`` (drivers/daq.py) when this extension is built; the
+ * pure-Python ``PyCore`` (drivers/daq_core.py) is the same code line for line, the reference
+ * the tests hold this one to (tests/test_daq_core.py: the same exchanges through both, every
+ * tick's index, reading, lateness and every byte written compared).  What is here is what runs
+ * every tick or every frame of the stream: the next sample, its reading and lateness, the
+ * output queue, a DATA frame's bookkeeping and the OUTPUT frame's encoding (header, CRC and
+ * COBS by the firmware's own codec, firmware/src/proto.c: one implementation on both ends of
+ * the link).  Everything else of the driver (handshake, commands, faults, reconnects, the
+ * refill's control flow) stays Python and calls in here, or is called from here for what is
+ * rare (``_next_frame`` when a frame is used up, ``_device_state`` when the device's state
+ * changes).  Counters are the driver's ``DaqStats`` attributes, incremented through the object
+ * (only on the paths where they change).
+ *
+ * The state the Python side reads and writes is in members under the Python names (``_j``,
+ * ``_f0``, ``cur_id``, ``vout``, ...): Python code and this code share one copy.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <structmember.h>
+#include <string.h>
+
+#include "daqfw/proto.h"
+
+#define OUT_AT DAQ_HEADER_SIZE           /* where an OUTPUT frame's codes start in _obuf */
+#define MAX_OUTPUTS_PER_FRAME 200        /* drivers/daq.py MAX_OUTPUTS_PER_FRAME */
+#define DATA_MIN (24 + DAQ_CRC_SIZE)     /* a raw DATA frame without samples */
+#define DRIFT_ALLOWANCE 1e-3             /* drivers/daq.py DRIFT_ALLOWANCE */
+
+typedef struct {
+    PyObject_HEAD
+    /* the current frame and sample (drivers/daq.py _reset_stream) */
+    long long j, fn, f0, fi, ch, cur_id, last, q_first, q_n;
+    double vout, lo0, lsb0, ref, period_s, blate, t_read;
+    PyObject *c0, *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
+    PyObject *rx_seq, *expect_idx, *t_ref; /* None or a number, as in Python */
+} Core;
+
+static PyObject *ProtocolError; /* gripperd.drivers.daq_protocol.ProtocolError */
+static PyObject *s_refill, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_armed, *s_arm_confirmed,
+    *s_device_flags, *s_skip_backlog, *s_measuring, *s_echoes, *s_delay_samples, *s_seq_gaps,
+    *s_lost_samples, *s_lost_spans, *s_out_of_order, *s_late_arrival_frames,
+    *s_saturated_samples, *s_late_output_frames, *s_clamped_output_frames,
+    *s_tx_overrun_frames, *s_delay_mismatch_frames;
+
+/* ------------------------------------------------------------------ helpers */
+static int add_count(PyObject *obj, PyObject *name, long long by) {
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL) return -1;
+    long long x = PyLong_AsLongLong(v);
+    Py_DECREF(v);
+    if (x == -1 && PyErr_Occurred()) return -1;
+    PyObject *n = PyLong_FromLongLong(x + by);
+    if (n == NULL) return -1;
+    int r = PyObject_SetAttr(obj, name, n);
+    Py_DECREF(n);
+    return r;
+}
+
+static int attr_true(PyObject *obj, PyObject *name) {
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL) return -1;
+    int r = PyObject_IsTrue(v);
+    Py_DECREF(v);
+    return r;
+}
+
+static int set_ll(PyObject *obj, PyObject *name, long long x) {
+    PyObject *n = PyLong_FromLongLong(x);
+    if (n == NULL) return -1;
+    int r = PyObject_SetAttr(obj, name, n);
+    Py_DECREF(n);
+    return r;
+}
+
+static void set_obj(PyObject **slot, PyObject *v) { Py_XSETREF(*slot, v); }
+
+/* Serial-number unwrap of a 32-bit index next to ref: ref + ((idx - ref + 2^31) mod 2^32) - 2^31,
+ * Python's floor modulo. */
+static long long unwrap(long long idx, long long ref) {
+    long long d = (idx - ref + (1LL << 31)) % (1LL << 32);
+    if (d < 0) d += 1LL << 32;
+    return ref + d - (1LL << 31);
+}
+
+static int check_frame(Core *self, long long j) {
+    if (!PyTuple_Check(self->c0) || j < 0 || j >= PyTuple_GET_SIZE(self->c0)) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: the current frame holds no such sample");
+        return -1;
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ the clock's side */
+static int as_ll(PyObject *v, long long *out) {
+    *out = PyLong_AsLongLong(v);
+    return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* The next frame of the last refill, or a refill (_refill: blocking for the next block). */
+static int next_frame(Core *self) {
+    long long fi = self->fi + 1;
+    if (self->frames == NULL || !PyList_Check(self->frames) ||
+        fi >= PyList_GET_SIZE(self->frames)) {
+        PyObject *r = PyObject_CallMethodNoArgs((PyObject *)self, s_refill);
+        if (r == NULL) return -1;
+        Py_DECREF(r);
+        fi = 0;
+    }
+    if (self->frames == NULL || !PyList_Check(self->frames) ||
+        fi >= PyList_GET_SIZE(self->frames)) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: the refill gave no frame");
+        return -1;
+    }
+    PyObject *b = PyList_GET_ITEM(self->frames, fi);
+    if (!PyTuple_Check(b) || PyTuple_GET_SIZE(b) != 5) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: a frame is not (first, n, ch, codes, c0)");
+        return -1;
+    }
+    long long f0, fn, ch;
+    if (as_ll(PyTuple_GET_ITEM(b, 0), &f0) < 0 || as_ll(PyTuple_GET_ITEM(b, 1), &fn) < 0 ||
+        as_ll(PyTuple_GET_ITEM(b, 2), &ch) < 0)
+        return -1;
+    self->fi = fi;
+    self->f0 = f0;
+    self->fn = fn;
+    self->ch = ch;
+    Py_XSETREF(self->codes, Py_NewRef(PyTuple_GET_ITEM(b, 3)));
+    Py_XSETREF(self->c0, Py_NewRef(PyTuple_GET_ITEM(b, 4)));
+    self->blate = (double)(self->last - f0 - fn + 1) * self->period_s;
+    return 0;
+}
+
+static PyObject *Core_next_frame(Core *self, PyObject *Py_UNUSED(ignored)) {
+    if (next_frame(self) < 0) return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Core_next_sample(Core *self, PyObject *Py_UNUSED(ignored)) {
+    long long j = self->j + 1;
+    if (j >= self->fn) {
+        if (next_frame(self) < 0) return NULL;
+        j = 0;
+    }
+    if (check_frame(self, j) < 0) return NULL;
+    self->j = j;
+    long long cur = self->f0 + j;
+    self->cur_id = cur;
+    long code = PyLong_AsLong(PyTuple_GET_ITEM(self->c0, j));
+    if (code == -1 && PyErr_Occurred()) return NULL;
+    self->vout = self->lo0 + (double)(code + 32768) * self->lsb0;
+    long long off = PyLong_AsLongLong(self->k_off);
+    if (off == -1 && PyErr_Occurred()) return NULL;
+    return PyLong_FromLongLong(cur + off);
+}
+
+static PyObject *Core_lateness_s(Core *self, PyObject *Py_UNUSED(ignored)) {
+    if (self->now == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: no clock");
+        return NULL;
+    }
+    PyObject *t = PyObject_CallNoArgs(self->now);
+    if (t == NULL) return NULL;
+    double now = PyFloat_AsDouble(t);
+    Py_DECREF(t);
+    if (now == -1.0 && PyErr_Occurred()) return NULL;
+    double late = now - (self->ref + (double)(self->f0 + self->fn + self->j) * self->period_s);
+    return PyFloat_FromDouble(late > 0.0 ? late : 0.0);
+}
+
+static PyObject *Core_backlog_s(Core *self, PyObject *Py_UNUSED(ignored)) {
+    return PyFloat_FromDouble(self->blate);
+}
+
+static PyObject *Core_read_vout(Core *self, PyObject *Py_UNUSED(ignored)) {
+    return PyFloat_FromDouble(self->vout);
+}
+
+/* ------------------------------------------------------------------ outputs */
+static void put_code(Core *self, long long at, int16_t code) {
+    daq_put_i16((uint8_t *)PyByteArray_AS_STRING(self->obuf) + at, code);
+}
+
+static PyObject *Core_queue_output(Core *self, PyObject *code) {
+    if (self->obuf == NULL || !PyByteArray_Check(self->obuf) ||
+        PyByteArray_GET_SIZE(self->obuf) < (Py_ssize_t)DAQ_MAX_FRAME) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: no output buffer");
+        return NULL;
+    }
+    long c = PyLong_CheckExact(code) ? PyLong_AsLong(code) : DAQ_CODE_MAX + 1L;
+    if (c == -1 && PyErr_Occurred()) { /* beyond a C long: out of range */
+        PyErr_Clear();
+        c = DAQ_CODE_MAX + 1L;
+    }
+    if (c < DAQ_CODE_MIN || c > DAQ_CODE_MAX || !PyLong_CheckExact(code)) {
+        PyObject *r = PyObject_Repr(code);
+        if (r != NULL)
+            PyErr_Format(PyExc_ValueError, "DAC code %U is not an int in %d..%d", r,
+                         DAQ_CODE_MIN, DAQ_CODE_MAX);
+        Py_XDECREF(r);
+        return NULL;
+    }
+    long long tag = self->cur_id, n = self->q_n;
+    if (n) {
+        long long nxt = self->q_first + n;
+        if (tag == nxt) {
+            if (n < MAX_OUTPUTS_PER_FRAME) {
+                put_code(self, OUT_AT + 2 * n, (int16_t)c);
+                self->q_n = n + 1;
+                Py_RETURN_NONE;
+            }
+        } else if (tag == nxt - 1) {
+            put_code(self, OUT_AT + 2 * n - 2, (int16_t)c);
+            Py_RETURN_NONE;
+        }
+        const char *b = PyByteArray_AS_STRING(self->obuf);
+        PyObject *run = Py_BuildValue("(LLy#)", self->q_first, n, b + OUT_AT,
+                                      (Py_ssize_t)(2 * n));
+        if (run == NULL) return NULL;
+        int r = self->q_runs != NULL && PyList_Check(self->q_runs) ? PyList_Append(self->q_runs, run) : -1;
+        Py_DECREF(run);
+        if (r < 0) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no run list");
+            return NULL;
+        }
+    }
+    put_code(self, OUT_AT, (int16_t)c);
+    self->q_first = tag;
+    self->q_n = 1;
+    Py_RETURN_NONE;
+}
+
+/* _output_frame(seq, first, n): the wire bytes of the OUTPUT frame tagged first whose n codes
+ * are in _obuf (header and CRC written around them, COBS, the delimiter). */
+static PyObject *Core_output_frame(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "_output_frame(seq, first, n)");
+        return NULL;
+    }
+    long long seq = PyLong_AsLongLong(args[0]), first = PyLong_AsLongLong(args[1]);
+    long long n = PyLong_AsLongLong(args[2]);
+    if (PyErr_Occurred()) return NULL;
+    if (n < 0 || n > MAX_OUTPUTS_PER_FRAME || self->obuf == NULL || !PyByteArray_Check(self->obuf) ||
+        PyByteArray_GET_SIZE(self->obuf) < (Py_ssize_t)DAQ_MAX_FRAME) {
+        PyErr_SetString(PyExc_ValueError, "DAQ core: bad OUTPUT frame");
+        return NULL;
+    }
+    uint8_t *raw = (uint8_t *)PyByteArray_AS_STRING(self->obuf);
+    size_t len = daq_frame_raw(DAQ_T_OUTPUT, (uint16_t)(seq & 0xFFFF),
+                               (uint32_t)(first & 0xFFFFFFFFLL), (uint16_t)n, 0, raw + OUT_AT,
+                               (size_t)(2 * n), raw);
+    uint8_t out[DAQ_MAX_ENCODED + 1];
+    size_t k = daq_frame_wrap(raw, len, out);
+    return PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)k);
+}
+
+/* ------------------------------------------------------------------ a DATA frame */
+static int note_flag(PyObject *st, long flags, long bit, PyObject *name) {
+    return (flags & bit) ? add_count(st, name, 1) : 0;
+}
+
+/* _on_data(raw): a checked raw DATA frame (Decoder.feed_raw): the device state, the sample
+ * index's continuity, the frame queued as (first, n, channels, codes, channel-0 codes), the
+ * arrival reference, the frame's flags and echo.  drivers/daq_core.py PyCore._on_data is the
+ * same, line for line. */
+static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
+    if (!PyBytes_Check(raw_obj) || PyBytes_GET_SIZE(raw_obj) < DATA_MIN) {
+        PyErr_SetString(PyExc_TypeError, "_on_data needs a raw DATA frame (bytes)");
+        return NULL;
+    }
+    PyObject *me = (PyObject *)self;
+    const uint8_t *p = (const uint8_t *)PyBytes_AS_STRING(raw_obj);
+    Py_ssize_t size = PyBytes_GET_SIZE(raw_obj);
+    long long seq = daq_get_u16(p + 2), idx = daq_get_u32(p + 4), n = daq_get_u16(p + 8);
+    long flags = daq_get_u16(p + 10);
+    long long ch = p[12], tag = daq_get_u32(p + 14), applied = daq_get_u32(p + 18);
+    PyObject *st = PyObject_GetAttr(me, s_stats);
+    if (st == NULL) return NULL;
+    PyObject *result = NULL;
+    /* the device state, as _device_state (inlined: this runs once per block); a change of
+     * the arming state goes to _device_state itself */
+    {
+        int armed = attr_true(me, s_armed);
+        if (armed < 0) goto done;
+        int confirmed = attr_true(me, s_arm_confirmed);
+        if (confirmed < 0) goto done;
+        if ((armed && (flags & DAQ_F_WATCHDOG_TRIPPED)) || (confirmed && !(flags & DAQ_F_ARMED))) {
+            PyObject *r = PyObject_CallMethod(me, "_device_state", "Ll", seq, flags);
+            if (r == NULL) goto done;
+            Py_DECREF(r);
+        } else {
+            if (self->rx_seq != Py_None) {
+                long long r = PyLong_AsLongLong(self->rx_seq);
+                if (r == -1 && PyErr_Occurred()) goto done;
+                long long gap = (seq - r - 1) & 0xFFFF;
+                if (gap && add_count(st, s_seq_gaps, gap) < 0) goto done;
+            }
+            PyObject *sv = PyLong_FromLongLong(seq);
+            if (sv == NULL) goto done;
+            set_obj(&self->rx_seq, sv);
+            if (set_ll(me, s_device_flags, flags) < 0) goto done;
+        }
+    }
+    long long k = n * ch;
+    if (ch == 0 || size != (Py_ssize_t)(DATA_MIN + 2 * k)) {
+        PyErr_Format(ProtocolError,
+                     "DATA of %lld samples x %lld channels needs %lld payload bytes, got %lld",
+                     n, ch, (long long)DAQ_DATA_HEAD_SIZE + 2 * k,
+                     (long long)(size - DATA_MIN + DAQ_DATA_HEAD_SIZE));
+        goto done;
+    }
+    long long first;
+    if (self->expect_idx == Py_None) {
+        first = idx;
+    } else {
+        long long exp = PyLong_AsLongLong(self->expect_idx);
+        if (exp == -1 && PyErr_Occurred()) goto done;
+        first = unwrap(idx, exp);
+        int skip = attr_true(me, s_skip_backlog);
+        if (skip < 0) goto done;
+        if (!skip) {
+            if (first > exp) {
+                if (add_count(st, s_lost_samples, first - exp) < 0) goto done;
+                if (add_count(st, s_lost_spans, 1) < 0) goto done;
+            } else if (first < exp) {
+                if (add_count(st, s_out_of_order, 1) < 0) goto done;
+                result = Py_NewRef(Py_None);
+                goto done;
+            }
+        }
+    }
+    {
+        PyObject *e = PyLong_FromLongLong(first + n);
+        if (e == NULL) goto done;
+        set_obj(&self->expect_idx, e);
+    }
+    if (n == 0) {
+        result = Py_NewRef(Py_None);
+        goto done;
+    }
+    PyObject *codes = PyTuple_New((Py_ssize_t)k);
+    if (codes == NULL) goto done;
+    long long sat = 0;
+    for (long long i = 0; i < k; i++) {
+        int16_t c = daq_get_i16(p + 24 + 2 * i);
+        if (i % ch == 0 && (c == DAQ_CODE_MAX || c == DAQ_CODE_MIN)) sat++;
+        PyObject *v = PyLong_FromLong(c);
+        if (v == NULL) {
+            Py_DECREF(codes);
+            goto done;
+        }
+        PyTuple_SET_ITEM(codes, i, v);
+    }
+    PyObject *c0;
+    if (ch > 1) {
+        c0 = PyTuple_New((Py_ssize_t)n);
+        if (c0 == NULL) {
+            Py_DECREF(codes);
+            goto done;
+        }
+        for (long long i = 0; i < n; i++) {
+            PyObject *v = PyTuple_GET_ITEM(codes, i * ch);
+            PyTuple_SET_ITEM(c0, i, Py_NewRef(v));
+        }
+    } else {
+        c0 = Py_NewRef(codes);
+    }
+    PyObject *block = Py_BuildValue("(LLLNN)", first, n, ch, codes, c0);
+    if (block == NULL) goto done;
+    int app = self->in_frames != NULL && PyList_Check(self->in_frames) ? PyList_Append(self->in_frames, block) : -1;
+    Py_DECREF(block);
+    if (app < 0) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
+        goto done;
+    }
+    {
+        double per = self->period_s;
+        double obs = self->t_read - (double)(first + n) * per;
+        double step = (double)n * per * DRIFT_ALLOWANCE;
+        if (self->t_ref == Py_None) {
+            set_obj(&self->t_ref, PyFloat_FromDouble(obs));
+        } else {
+            double ref = PyFloat_AsDouble(self->t_ref);
+            if (ref == -1.0 && PyErr_Occurred()) goto done;
+            if (obs < ref + step) {
+                set_obj(&self->t_ref, PyFloat_FromDouble(obs));
+            } else {
+                set_obj(&self->t_ref, PyFloat_FromDouble(ref + step));
+                if (obs - ref > (double)n * per && add_count(st, s_late_arrival_frames, 1) < 0)
+                    goto done;
+            }
+        }
+        if (self->t_ref == NULL) goto done;
+    }
+    if (sat && add_count(st, s_saturated_samples, sat) < 0) goto done;
+    if (flags & (DAQ_F_OUTPUT_LATE | DAQ_F_OUTPUT_CLAMPED | DAQ_F_TX_OVERRUN)) {
+        if (note_flag(st, flags, DAQ_F_OUTPUT_LATE, s_late_output_frames) < 0 ||
+            note_flag(st, flags, DAQ_F_OUTPUT_CLAMPED, s_clamped_output_frames) < 0 ||
+            note_flag(st, flags, DAQ_F_TX_OVERRUN, s_tx_overrun_frames) < 0)
+            goto done;
+    }
+    if (flags & DAQ_F_ECHO_VALID) {
+        long long t = unwrap(tag, first);
+        long long d = unwrap(applied, first) - t;
+        int measuring = attr_true(me, s_measuring);
+        if (measuring < 0) goto done;
+        if (measuring) {
+            PyObject *echoes = PyObject_GetAttr(me, s_echoes);
+            if (echoes == NULL) goto done;
+            PyObject *pair = Py_BuildValue("(LL)", t, d);
+            int r = pair == NULL ? -1 : PyList_Append(echoes, pair);
+            Py_XDECREF(pair);
+            Py_DECREF(echoes);
+            if (r < 0) goto done;
+        } else {
+            PyObject *dv = PyObject_GetAttr(me, s_delay_samples);
+            if (dv == NULL) goto done;
+            long long delay = PyLong_AsLongLong(dv);
+            Py_DECREF(dv);
+            if (delay == -1 && PyErr_Occurred()) goto done;
+            if (delay >= 0 && d != delay && add_count(st, s_delay_mismatch_frames, 1) < 0)
+                goto done;
+        }
+    }
+    result = Py_NewRef(Py_None);
+done:
+    Py_DECREF(st);
+    return result;
+}
+
+/* _take(data): a read that is exactly one whole, valid DATA frame (COBS, length, version, CRC)
+ * while the decoder holds no partial frame is counted as the decoder's and handed to _on_data;
+ * True.  Anything else is left to the decoder (False): its counters judge it. */
+static PyObject *Core_take(Core *self, PyObject *data) {
+    if (!PyBytes_Check(data)) Py_RETURN_FALSE;
+    Py_ssize_t n = PyBytes_GET_SIZE(data);
+    const uint8_t *p = (const uint8_t *)PyBytes_AS_STRING(data);
+    if (n < 2 || (size_t)(n - 1) > DAQ_MAX_ENCODED || p[n - 1] != 0 ||
+        memchr(p, 0, (size_t)(n - 1)) != NULL)
+        Py_RETURN_FALSE;
+    uint8_t raw[DAQ_MAX_ENCODED];
+    memcpy(raw, p, (size_t)(n - 1));
+    int32_t len = daq_cobs_decode_inplace(raw, (size_t)(n - 1));
+    if (len < (int32_t)DATA_MIN || raw[0] != DAQ_PROTOCOL_VERSION || raw[1] != DAQ_T_DATA ||
+        daq_crc16(raw, (size_t)len - DAQ_CRC_SIZE, 0xFFFF) != daq_get_u16(raw + len - DAQ_CRC_SIZE))
+        Py_RETURN_FALSE;
+    PyObject *dec = PyObject_GetAttr((PyObject *)self, s_decoder);
+    if (dec == NULL) return NULL;
+    PyObject *result = NULL, *buf = PyObject_GetAttr(dec, s_buf), *st = NULL;
+    if (buf == NULL) goto done;
+    int discarding = attr_true(dec, s_discarding);
+    if (discarding < 0) goto done;
+    if (!PyBytes_Check(buf) || PyBytes_GET_SIZE(buf) != 0 || discarding) {
+        result = Py_NewRef(Py_False);
+        goto done;
+    }
+    st = PyObject_GetAttr(dec, s_stats);
+    if (st == NULL || add_count(st, s_frames, 1) < 0) goto done;
+    PyObject *raw_obj = PyBytes_FromStringAndSize((const char *)raw, len);
+    if (raw_obj == NULL) goto done;
+    PyObject *r = Core_on_data(self, raw_obj);
+    Py_DECREF(raw_obj);
+    if (r == NULL) goto done;
+    Py_DECREF(r);
+    result = Py_NewRef(Py_True);
+done:
+    Py_XDECREF(st);
+    Py_XDECREF(buf);
+    Py_DECREF(dec);
+    return result;
+}
+
+/* ------------------------------------------------------------------ the type */
+static int Core_traverse(Core *self, visitproc visit, void *arg) {
+    Py_VISIT(self->c0);
+    Py_VISIT(self->codes);
+    Py_VISIT(self->frames);
+    Py_VISIT(self->k_off);
+    Py_VISIT(self->now);
+    Py_VISIT(self->obuf);
+    Py_VISIT(self->q_runs);
+    Py_VISIT(self->in_frames);
+    Py_VISIT(self->rx_seq);
+    Py_VISIT(self->expect_idx);
+    Py_VISIT(self->t_ref);
+    return 0;
+}
+
+static int Core_clear(Core *self) {
+    Py_CLEAR(self->c0);
+    Py_CLEAR(self->codes);
+    Py_CLEAR(self->frames);
+    Py_CLEAR(self->k_off);
+    Py_CLEAR(self->now);
+    Py_CLEAR(self->obuf);
+    Py_CLEAR(self->q_runs);
+    Py_CLEAR(self->in_frames);
+    Py_CLEAR(self->rx_seq);
+    Py_CLEAR(self->expect_idx);
+    Py_CLEAR(self->t_ref);
+    return 0;
+}
+
+static void Core_dealloc(Core *self) {
+    PyObject_GC_UnTrack(self);
+    Core_clear(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
+    (void)args;
+    (void)kwds;
+    Core *self = (Core *)type->tp_alloc(type, 0);
+    if (self == NULL) return NULL;
+    self->k_off = Py_NewRef(Py_None);
+    self->rx_seq = Py_NewRef(Py_None);
+    self->expect_idx = Py_NewRef(Py_None);
+    self->t_ref = Py_NewRef(Py_None);
+    self->c0 = PyTuple_New(0);
+    self->codes = PyTuple_New(0);
+    if (self->c0 == NULL || self->codes == NULL) {
+        Py_DECREF(self);
+        return NULL;
+    }
+    self->ch = 1;
+    self->period_s = 1.0;
+    return (PyObject *)self;
+}
+
+#define M(name, type, field) {name, type, offsetof(Core, field), 0, NULL}
+static PyMemberDef Core_members[] = {
+    M("_j", T_LONGLONG, j),
+    M("_fn", T_LONGLONG, fn),
+    M("_f0", T_LONGLONG, f0),
+    M("_fi", T_LONGLONG, fi),
+    M("_ch", T_LONGLONG, ch),
+    M("cur_id", T_LONGLONG, cur_id),
+    M("_last", T_LONGLONG, last),
+    M("_q_first", T_LONGLONG, q_first),
+    M("_q_n", T_LONGLONG, q_n),
+    M("vout", T_DOUBLE, vout),
+    M("_lo0", T_DOUBLE, lo0),
+    M("_lsb0", T_DOUBLE, lsb0),
+    M("_ref", T_DOUBLE, ref),
+    M("period_s", T_DOUBLE, period_s),
+    M("_blate", T_DOUBLE, blate),
+    M("_t_read", T_DOUBLE, t_read),
+    M("_c0", T_OBJECT_EX, c0),
+    M("_codes", T_OBJECT_EX, codes),
+    M("_frames", T_OBJECT_EX, frames),
+    M("_k_off", T_OBJECT_EX, k_off),
+    M("_now", T_OBJECT_EX, now),
+    M("_obuf", T_OBJECT_EX, obuf),
+    M("_q_runs", T_OBJECT_EX, q_runs),
+    M("_in_frames", T_OBJECT_EX, in_frames),
+    M("_rx_seq", T_OBJECT_EX, rx_seq),
+    M("_expect_idx", T_OBJECT_EX, expect_idx),
+    M("_t_ref", T_OBJECT_EX, t_ref),
+    {NULL, 0, 0, 0, NULL},
+};
+#undef M
+
+static PyMethodDef Core_methods[] = {
+    {"next_sample", (PyCFunction)Core_next_sample, METH_NOARGS,
+     "Advance to the next sample (a refill when the frames are used up); the loop's tick."},
+    {"_next_frame", (PyCFunction)Core_next_frame, METH_NOARGS,
+     "The next frame of the last refill, or a refill."},
+    {"lateness_s", (PyCFunction)Core_lateness_s, METH_NOARGS,
+     "How late the current sample is handled, s (0 when early)."},
+    {"backlog_s", (PyCFunction)Core_backlog_s, METH_NOARGS,
+     "Samples received beyond the current sample's frame, times the period."},
+    {"read_vout", (PyCFunction)Core_read_vout, METH_NOARGS,
+     "The current sample's channel 0, volts at the ADC."},
+    {"queue_output", (PyCFunction)Core_queue_output, METH_O,
+     "Queue a DAC code for the current sample (the last write in a tick wins)."},
+    {"_output_frame", (PyCFunction)(void (*)(void))Core_output_frame, METH_FASTCALL,
+     "The OUTPUT frame (seq, first, n) of the codes in _obuf, as wire bytes."},
+    {"_on_data", (PyCFunction)Core_on_data, METH_O, "Take a checked raw DATA frame."},
+    {"_take", (PyCFunction)Core_take, METH_O,
+     "Take a read that is one whole DATA frame (True), or leave it to the decoder (False)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject CoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gripperd.drivers._daqcore.Core",
+    .tp_doc = "The DAQ driver's per-sample and per-frame state and path (C).",
+    .tp_basicsize = sizeof(Core),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE | Py_TPFLAGS_HAVE_GC,
+    .tp_new = Core_new,
+    .tp_dealloc = (destructor)Core_dealloc,
+    .tp_traverse = (traverseproc)Core_traverse,
+    .tp_clear = (inquiry)Core_clear,
+    .tp_members = Core_members,
+    .tp_methods = Core_methods,
+};
+
+/* ------------------------------------------------------------------ the module */
+static int intern(PyObject **slot, const char *name) {
+    *slot = PyUnicode_InternFromString(name);
+    return *slot == NULL ? -1 : 0;
+}
+
+static PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, .m_name = "gripperd.drivers._daqcore",
+    .m_doc = "The DAQ driver's per-sample and per-frame path in C (drivers/_daqcore.c).",
+    .m_size = -1,
+};
+
+PyMODINIT_FUNC PyInit__daqcore(void) {
+    struct { PyObject **slot; const char *name; } names[] = {
+        {&s_refill, "_refill"}, {&s_decoder, "decoder"}, {&s_buf, "_buf"},
+        {&s_discarding, "_discarding"}, {&s_frames, "frames"},
+        {&s_stats, "stats"}, {&s_armed, "armed"}, {&s_arm_confirmed, "_arm_confirmed"},
+        {&s_device_flags, "device_flags"}, {&s_skip_backlog, "_skip_backlog"},
+        {&s_measuring, "_measuring"}, {&s_echoes, "_echoes"},
+        {&s_delay_samples, "delay_samples"}, {&s_seq_gaps, "seq_gaps"},
+        {&s_lost_samples, "lost_samples"}, {&s_lost_spans, "lost_spans"},
+        {&s_out_of_order, "out_of_order"}, {&s_late_arrival_frames, "late_arrival_frames"},
+        {&s_saturated_samples, "saturated_samples"},
+        {&s_late_output_frames, "late_output_frames"},
+        {&s_clamped_output_frames, "clamped_output_frames"},
+        {&s_tx_overrun_frames, "tx_overrun_frames"},
+        {&s_delay_mismatch_frames, "delay_mismatch_frames"},
+    };
+    for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
+        if (intern(names[i].slot, names[i].name) < 0) return NULL;
+    PyObject *proto = PyImport_ImportModule("gripperd.drivers.daq_protocol");
+    if (proto == NULL) return NULL;
+    ProtocolError = PyObject_GetAttrString(proto, "ProtocolError");
+    Py_DECREF(proto);
+    if (ProtocolError == NULL) return NULL;
+    if (PyType_Ready(&CoreType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&module);
+    if (m == NULL) return NULL;
+    if (PyModule_AddObjectRef(m, "Core", (PyObject *)&CoreType) < 0 ||
+        PyModule_AddIntConstant(m, "OUTPUT_CODES_AT", OUT_AT) < 0 ||
+        PyModule_AddIntConstant(m, "MAX_OUTPUTS_PER_FRAME", MAX_OUTPUTS_PER_FRAME) < 0 ||
+        PyModule_AddIntConstant(m, "DATA_CODES_AT", 24) < 0 ||
+        PyModule_AddIntConstant(m, "MAX_FRAME", DAQ_MAX_FRAME) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

@@ -1,0 +1,264 @@
+"""The DAQ driver's per-sample and per-frame path: ``Core``, the base class of ``SerialDaq``.
+
+What runs every tick (the next sample, its reading and lateness, the output queue) and every
+DATA or OUTPUT frame (a DATA frame's bookkeeping, the OUTPUT frame's bytes) is here, apart from
+the driver's control flow (drivers/daq.py), in two implementations of the same code:
+
+* ``drivers/_daqcore.c`` (the extension ``gripperd.drivers._daqcore``, built by
+  ``pip install`` with the package): the OUTPUT frame is encoded by the firmware's own codec
+  (firmware/src/proto.c), so host and device share one;
+* ``PyCore`` below, line for line the same in Python: the reference, and the fallback where no
+  C compiler built the extension.
+
+``tests/test_daq_core.py`` runs the same exchanges through both and compares every tick's
+index, reading and lateness, every counter and every byte written.  ``CORE`` says which one
+``Core`` is; ``GRIPPERD_DAQ_CORE=python`` in the environment selects the Python one.  The state
+both share with drivers/daq.py lives under the same attribute names (``_j``, ``_f0``, ``cur_id``,
+``vout``, ...; in C as members of the object).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.cobs import COBS_ERRORS, cobs_decode_fast, crc16_mcrf4xx_ok
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+
+MAX_OUTPUTS_PER_FRAME = 200
+DRIFT_ALLOWANCE = 1e-3
+"""How fast (s/s) the arrival reference may rise: device and host clocks drift apart."""
+_HALF, _FULL = 1 << 31, 1 << 32
+# plain ints for the per-frame path (IntFlag operators are slow)
+_ARMED, _TRIPPED = int(Flag.ARMED), int(Flag.WATCHDOG_TRIPPED)
+_LATE, _CLAMPED, _OVERRUN = int(Flag.OUTPUT_LATE), int(Flag.OUTPUT_CLAMPED), int(Flag.TX_OVERRUN)
+_ECHO = int(Flag.ECHO_VALID)
+_T_DATA = int(dp.FrameType.DATA)
+_unpack_data_full = dp.DATA_FULL.unpack_from
+_DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
+_CODES, _CODES_AT = dp.CODES, dp.DATA_CODES_AT
+_pack_code, _OUT_AT, _output_frame_into = dp.PACK_CODE, dp.OUTPUT_CODES_AT, dp.output_frame_into
+
+
+class PyCore:
+    """The per-sample and per-frame path in Python (drivers/_daqcore.c is the same in C).
+
+    The attributes it uses are set by ``SerialDaq`` (``_reset_stream``, ``__init__``)."""
+
+    _j: int
+    _fn: int
+    _f0: int
+    _ch: int
+    _c0: tuple[int, ...]
+    _codes: tuple[int, ...]
+    _k_off: int | None
+    _lo0: float
+    _lsb0: float
+    _ref: float
+    _blate: float
+    _t_read: float
+    _t_ref: float | None
+    _rx_seq: int | None
+    _expect_idx: int | None
+    _in_frames: list[Any]
+    _q_first: int
+    _q_n: int
+    _q_runs: list[tuple[int, int, bytes]]
+    _obuf: bytearray
+    cur_id: int
+    vout: float
+    period_s: float
+    stats: Any
+    decoder: dp.Decoder
+
+    _fi: int
+    _frames: list[Any]
+    _last: int
+
+    def _refill(self) -> None:  # pragma: no cover - SerialDaq's
+        raise NotImplementedError
+
+    def _device_state(self, seq: int, flags: int) -> None:  # pragma: no cover - SerialDaq's
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ the clock's side
+    def next_sample(self) -> int:
+        """Advance to the next sample (a refill when the frames are used up); returns the
+        loop's tick index."""
+        j = self._j + 1
+        if j >= self._fn:
+            self._next_frame()
+            j = 0
+        self._j = j
+        cur = self._f0 + j
+        self.cur_id = cur
+        self.vout = self._lo0 + (self._c0[j] + 32768) * self._lsb0
+        return cur + self._k_off  # type: ignore[operator]
+
+    def _next_frame(self) -> None:
+        """The next frame of the last refill, or a refill (blocking for the next block)."""
+        fi = self._fi + 1
+        if fi >= len(self._frames):
+            self._refill()
+            fi = 0
+        self._fi = fi
+        self._f0, self._fn, self._ch, self._codes, self._c0 = self._frames[fi]
+        self._blate = (self._last - self._f0 - self._fn + 1) * self.period_s
+
+    def lateness_s(self) -> float:
+        """How late the current sample is handled: now minus the time it was due, i.e. the
+        earliest observed arrival of its frame plus one period per sample before it in the
+        frame (the host may process a block at the sample rate); 0 when early."""
+        late = self._now() - (self._ref + (self._f0 + self._fn + self._j) * self.period_s)
+        return late if late > 0.0 else 0.0
+
+    def backlog_s(self) -> float:
+        """Samples already received beyond the current sample's frame, times the period."""
+        return self._blate
+
+    def read_vout(self) -> float:
+        """The current sample's channel 0 (the MS3110's Vout), volts at the ADC."""
+        return self.vout
+
+    # ------------------------------------------------------------------ outputs
+    def queue_output(self, code: int) -> None:
+        """Queue an amplifier-input DAC code for the current sample (the last write in a tick
+        wins); sent by ``flush`` as one OUTPUT frame per run of consecutive tags.  The code is
+        packed straight into the frame buffer: no per-sample object.  A code outside int16 is
+        refused (ValueError) and changes nothing queued, as anything not an int."""
+        if type(code) is not int or not CODE_MIN <= code <= CODE_MAX:
+            raise ValueError(f"DAC code {code!r} is not an int in {CODE_MIN}..{CODE_MAX}")
+        tag = self.cur_id
+        n = self._q_n
+        if n:
+            nxt = self._q_first + n
+            if tag == nxt:
+                if n < MAX_OUTPUTS_PER_FRAME:
+                    _pack_code(self._obuf, _OUT_AT + 2 * n, code)
+                    self._q_n = n + 1
+                    return
+            elif tag == nxt - 1:
+                _pack_code(self._obuf, _OUT_AT + 2 * n - 2, code)
+                return
+            self._q_runs.append((self._q_first, n, bytes(self._obuf[_OUT_AT:_OUT_AT + 2 * n])))
+        _pack_code(self._obuf, _OUT_AT, code)
+        self._q_first = tag
+        self._q_n = 1
+
+    def _output_frame(self, seq: int, first: int, n: int) -> bytes:
+        """The wire bytes of the OUTPUT frame tagged ``first`` of the ``n`` codes queued in
+        ``_obuf``."""
+        return _output_frame_into(self._obuf, seq, first, n)
+
+    # ------------------------------------------------------------------ a DATA frame
+    def _take(self, data: bytes) -> bool:
+        """A read that is exactly one whole, valid DATA frame (COBS, length, version, CRC) while
+        the decoder holds no partial frame: counted as the decoder's and handed to
+        ``_on_data``; True.  Anything else is left to the decoder (False): its counters judge
+        it."""
+        if type(data) is not bytes or len(data) < 2 or len(data) - 1 > dp.MAX_ENCODED \
+                or data[-1] != 0 or data.find(0) != len(data) - 1:
+            return False
+        try:
+            raw = cobs_decode_fast(data[:-1])
+        except COBS_ERRORS:
+            return False
+        if len(raw) < _DATA_MIN or raw[0] != dp.VERSION or raw[1] != _T_DATA \
+                or not crc16_mcrf4xx_ok(raw):
+            return False
+        dec = self.decoder
+        if dec._buf or dec._discarding:
+            return False
+        dec.stats.frames += 1
+        self._on_data(raw)
+        return True
+
+    def _on_data(self, raw: bytes) -> None:
+        """A checked raw DATA frame (``Decoder.feed_raw``): header and head in one unpack, the
+        codes in one more; the frame is queued as it is, converted sample by sample as the loop
+        consumes it (``next_sample``)."""
+        (_, _, seq, idx, n, flags, ch, _, tag, applied, _code) = _unpack_data_full(raw)
+        st = self.stats
+        # the device state, as _device_state (inlined: this runs once per block); a change of
+        # the arming state goes to _device_state itself
+        if (self.armed and flags & _TRIPPED) or (self._arm_confirmed and not flags & _ARMED):
+            self._device_state(seq, flags)
+        else:
+            rx = self._rx_seq
+            if rx is not None:
+                gap = (seq - rx - 1) & 0xFFFF
+                if gap:
+                    st.seq_gaps += gap
+            self._rx_seq = seq
+            self.device_flags = flags
+        k = n * ch
+        if ch == 0 or len(raw) != _DATA_MIN + 2 * k:
+            raise dp.ProtocolError(f"DATA of {n} samples x {ch} channels needs "
+                                   f"{dp.DATA_HEAD.size + 2 * k} payload bytes, got "
+                                   f"{len(raw) - _DATA_MIN + dp.DATA_HEAD.size}")
+        exp = self._expect_idx
+        if exp is None:
+            first = idx
+        else:
+            first = exp + ((idx - exp + _HALF) % _FULL) - _HALF
+            if not self._skip_backlog:
+                if first > exp:
+                    st.lost_samples += first - exp
+                    st.lost_spans += 1
+                elif first < exp:
+                    st.out_of_order += 1
+                    return
+        self._expect_idx = first + n
+        if n == 0:
+            return
+        codes = _CODES[k](raw, _CODES_AT)
+        c0 = codes[0::ch] if ch > 1 else codes
+        self._in_frames.append((first, n, ch, codes, c0))
+        p = self.period_s
+        obs = self._t_read - (first + n) * p
+        ref = self._t_ref
+        if ref is None or obs < ref + n * p * DRIFT_ALLOWANCE:
+            self._t_ref = obs
+        else:
+            self._t_ref = ref + n * p * DRIFT_ALLOWANCE
+            if obs - ref > n * p:
+                st.late_arrival_frames += 1
+        if CODE_MAX in c0 or CODE_MIN in c0:
+            st.saturated_samples += c0.count(CODE_MAX) + c0.count(CODE_MIN)
+        if flags & (_LATE | _CLAMPED | _OVERRUN):
+            if flags & _LATE:
+                st.late_output_frames += 1
+            if flags & _CLAMPED:
+                st.clamped_output_frames += 1
+            if flags & _OVERRUN:
+                st.tx_overrun_frames += 1
+        if flags & _ECHO:
+            tag = first + ((tag - first + _HALF) % _FULL) - _HALF
+            d = first + ((applied - first + _HALF) % _FULL) - _HALF - tag
+            if self._measuring:
+                self._echoes.append((tag, d))
+            elif self.delay_samples >= 0 and d != self.delay_samples:
+                st.delay_mismatch_frames += 1
+
+
+def _c_core() -> type | None:
+    """The C core, when it is built and agrees with the protocol's layout."""
+    try:
+        from gripperd.drivers import _daqcore  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    layout = (_daqcore.OUTPUT_CODES_AT, _daqcore.DATA_CODES_AT, _daqcore.MAX_FRAME,
+              _daqcore.MAX_OUTPUTS_PER_FRAME)
+    if layout != (dp.OUTPUT_CODES_AT, dp.DATA_CODES_AT, dp.MAX_FRAME, MAX_OUTPUTS_PER_FRAME):
+        raise ImportError(f"gripperd.drivers._daqcore was built for another protocol layout "
+                          f"{layout}: rebuild it (pip install -e .)")
+    return _daqcore.Core
+
+
+CCore = _c_core()
+"""The C core (drivers/_daqcore.c), or None when it is not built."""
+CORE = "python" if CCore is None or os.environ.get("GRIPPERD_DAQ_CORE") == "python" else "c"
+"""Which implementation ``Core`` is: "c" or "python"."""
+Core: type = PyCore if CORE == "python" else CCore  # type: ignore[assignment]

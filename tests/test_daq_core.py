@@ -1,0 +1,165 @@
+"""The DAQ driver's two cores (drivers/daq_core.py): the C one (drivers/_daqcore.c) held to the
+Python reference on the same exchanges, tick by tick and byte by byte, through lost samples,
+corrupted frames, backlogs, saturated codes, device flags, output runs with gaps and a watchdog
+trip."""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+
+import pytest
+
+from gripperd.drivers import daq, daq_core
+from gripperd.drivers import daq_protocol as dp
+from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
+from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.hal import DriverError
+from gripperd.drivers.hvamp import AnalogHVAmp
+from tests.serial_fakes import FakeFirmware
+from tests.test_daq import params
+
+CORES = {"c": daq.SerialDaq, "python": daq.PySerialDaq}
+
+
+def test_the_c_core_is_built_and_in_use():
+    """`make test` builds it (pip install, with the C compiler the firmware tests need too)."""
+    if os.environ.get("GRIPPERD_DAQ_CORE") == "python":
+        pytest.skip("the Python core was asked for")
+    assert daq_core.CCore is not None, "gripperd.drivers._daqcore is not built: pip install -e ."
+    assert daq_core.CORE == "c" and issubclass(daq.SerialDaq, daq_core.CCore)
+    assert not issubclass(daq.PySerialDaq, daq_core.CCore)
+
+
+def _vout_code(j: int) -> int:
+    r = (j * 2654435761) & 0xFFFF
+    if r % 97 == 0:
+        return CODE_MAX  # the rails, now and then
+    if r % 89 == 0:
+        return CODE_MIN
+    return r - 32768
+
+
+def run(cls: type, seed: int, block: int, ticks: int = 1500) -> dict:
+    """One scripted session through the driver: every tick's figures and every error, the
+    counters, and every frame the host wrote."""
+    rng = random.Random(seed)
+    fw = FakeFirmware(delay=3, block=block)
+    fw.vout_codes = _vout_code
+    lagged = {t for t in range(1000, 1000 + 3 * ticks) if rng.random() < 0.05}
+    fw.output_lag = lambda tag: 2 if tag in lagged else 0
+    d = cls(params(block_samples=block, delay_measure_samples=200), hv_max_V=200.0,
+            gain_V_per_V=20.0, adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
+            sleep=fw.clock.sleep)
+    d.connect()
+    clock = daq.DeviceClock(d)
+    readout = daq.DaqReadout(d)
+    amp = AnalogHVAmp(d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=2e5)
+    trace: list[tuple] = []
+    for i in range(ticks):
+        if i == 20:
+            amp.enable()
+        u = rng.random()
+        if u < 0.01:
+            fw.skip |= {fw.k + rng.randrange(1, 3 * block + 2) for _ in range(rng.randrange(1, 4))}
+        elif u < 0.015:
+            fw.corrupt_next = 1
+        elif u < 0.02:
+            fw.frames_per_read = rng.choice((1, 2, 4))
+        elif u < 0.03:
+            fw.flags_or = rng.choice((0, 0, int(Flag.OUTPUT_LATE), int(Flag.OUTPUT_CLAMPED),
+                                      int(Flag.TX_OVERRUN | Flag.OUTPUT_LATE)))
+        elif u < 0.035:
+            fw.clock.t += rng.random() * 2e-3  # the host was away: late samples
+        if i == ticks - 100:  # the firmware's watchdog trips while the host has HV armed
+            fw.armed = False
+            fw.flags_or = int(Flag.WATCHDOG_TRIPPED)
+        if i == ticks - 60:
+            fw.flags_or = 0
+        try:
+            k = clock.wait()
+            trace.append((k, readout.read_vout(), clock.lateness_s(), d.backlog_s(), d.cur_id,
+                          d.monitor_V()))
+            for _ in range(rng.choice((0, 1, 1, 1, 2))):  # no write, one, or two (the last wins)
+                v = rng.choice((rng.uniform(0.0, 150.0), rng.uniform(-20.0, 400.0), math.nan))
+                amp.write_voltage(v)
+        except DriverError as exc:
+            trace.append(("error", str(exc)))
+    d.flush()
+    frames = [(f.type, f.seq, f.idx, f.n, f.flags, f.payload) for f in fw.host_frames]
+    return {"trace": trace, "stats": d.stats.as_dict(), "decoder": vars(d.decoder.stats).copy(),
+            "frames": frames, "clamped": amp.clamped, "slewed": amp.slewed}
+
+
+def _same(a: dict, b: dict) -> None:
+    assert len(a["trace"]) == len(b["trace"])
+    for i, (x, y) in enumerate(zip(a["trace"], b["trace"], strict=True)):
+        # floats compared bit for bit (struct), NaN included
+        assert repr(x) == repr(y), f"tick {i}: {x} != {y}"
+    for key in ("stats", "decoder", "frames", "clamped", "slewed"):
+        assert a[key] == b[key], key
+
+
+@pytest.mark.parametrize("block", [1, 4, 20])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_c_core_does_what_the_python_core_does(block, seed):
+    if daq_core.CCore is None:
+        pytest.skip("the C core is not built")
+    c, py = run(CORES["c"], seed, block), run(CORES["python"], seed, block)
+    _same(c, py)
+    st = py["stats"]
+    # the session went through what it was meant to (else the comparison proves little)
+    assert st["lost_samples"] > 0 and st["seq_gaps"] > 0 and st["saturated_samples"] > 0
+    assert py["decoder"]["crc_errors"] > 0 and st["late_arrival_frames"] > 0
+    assert st["late_output_frames"] > 0 and st["tx_overrun_frames"] > 0
+    assert st["watchdog_trips"] == 1 and st["max_backlog_samples"] >= block
+    assert st["delay_mismatch_frames"] > 0
+    assert any(t[0] == "error" for t in py["trace"])
+    assert py["clamped"] > 0 and py["slewed"] > 0
+    outputs = [f for f in py["frames"] if f[0] == dp.FrameType.OUTPUT]
+    assert len({f[3] for f in outputs}) > 1  # runs of several lengths
+
+
+@pytest.mark.parametrize("core", sorted(CORES))
+def test_a_bad_code_is_refused_and_the_queue_is_unchanged(core):
+    fw = FakeFirmware(delay=0, block=2)
+    d = CORES[core](params(block_samples=2), hv_max_V=200.0, gain_V_per_V=20.0,
+                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
+                    sleep=fw.clock.sleep)
+    d.connect()
+    d.next_sample()
+    d.flush()
+    n0 = len(fw.host_frames)
+    d.queue_output(100)
+    for bad in (CODE_MAX + 1, CODE_MIN - 1, 1 << 70, 1.0, None, True):
+        with pytest.raises(ValueError, match="not an int"):
+            d.queue_output(bad)
+    assert d._q_n == 1
+    d.flush()
+    assert [dp.parse_output(f) for f in fw.host_frames[n0:]
+            if f.type == dp.FrameType.OUTPUT] == [(100,)]
+
+
+@pytest.mark.parametrize("core", sorted(CORES))
+def test_a_state_change_and_a_sequence_gap_in_one_frame_count_the_gap_once(core):
+    fw = FakeFirmware(delay=0, block=2)
+    d = CORES[core](params(block_samples=2), hv_max_V=200.0, gain_V_per_V=20.0,
+                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
+                    sleep=fw.clock.sleep)
+    d.connect()
+    clock = daq.DeviceClock(d)
+    amp = AnalogHVAmp(d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
+    clock.wait()
+    amp.enable()
+    for _ in range(6):
+        clock.wait()
+        amp.write_voltage(10.0)
+    gaps = d.stats.seq_gaps
+    fw.seq = (fw.seq + 5) & 0xFFFF  # five frames never sent ...
+    fw.armed = False  # ... and the next says the watchdog tripped
+    fw.flags_or = int(Flag.WATCHDOG_TRIPPED)
+    with pytest.raises(DriverError, match="watchdog tripped"):
+        for _ in range(4):
+            clock.wait()
+    assert d.stats.seq_gaps == gaps + 5 and d.stats.watchdog_trips == 1
