@@ -40,7 +40,7 @@ from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
 from gripperd.drivers.hal import InterferometerStatus, Rig
-from gripperd.drivers.hvamp import AnalogHVAmp
+from gripperd.drivers.hvamp import AnalogHVAmp, PyAnalogHVAmp
 from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.harness import LockstepHarness
 from gripperd.supervisor import State
@@ -170,6 +170,7 @@ def driver_rig(cfg: Config, link: Any, daq_mod: Any = None,
     """The bench rig's clock, readout and amplifier on ``link`` (a serial factory), through
     ``daq_mod`` (drivers.daq, or the baseline's), on its default core or ("python") the
     Python one."""
+    baseline = daq_mod is not None  # the old driver: with the amplifier's Python write, as then
     if daq_mod is None:
         from gripperd.drivers import daq as daq_mod
     hw = cfg.hardware
@@ -182,10 +183,11 @@ def driver_rig(cfg: Config, link: Any, daq_mod: Any = None,
     d = daq.connect()
     if d != cfg.design.transport_delay_samples:
         raise RuntimeError(f"transport delay {d}, design {cfg.design.transport_delay_samples}")
-    amp = AnalogHVAmp(daq, gain_V_per_V=hw.amplifier.gain_V_per_V,
-                      max_voltage_V=min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V),
-                      slew_V_per_s=hw.amplifier.slew_V_per_s,
-                      monitor_V_per_V=hw.amplifier.monitor_V_per_V)
+    amp_cls = PyAnalogHVAmp if core == "python" or baseline else AnalogHVAmp
+    amp = amp_cls(daq, gain_V_per_V=hw.amplifier.gain_V_per_V,
+                  max_voltage_V=min(cfg.limits.voltage_max_V, hw.amplifier.rated_max_V),
+                  slew_V_per_s=hw.amplifier.slew_V_per_s,
+                  monitor_V_per_V=hw.amplifier.monitor_V_per_V)
     clock = daq_mod.DeviceClock(daq)
     if not hasattr(clock, "late_after_s"):  # the baseline driver predates the HAL's field
         clock.late_after_s = clock.period_s

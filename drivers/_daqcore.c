@@ -1,7 +1,8 @@
 /* The DAQ driver's per-sample and per-frame path in C: gripperd.drivers._daqcore.
  *
- * ``Core`` is the base class of ``SerialDaq`` (drivers/daq.py) when this extension is built; the
- * pure-Python ``PyCore`` (drivers/daq_core.py) is the same code line for line, the reference
+ * ``Core`` is the base class of ``SerialDaq`` (drivers/daq.py) when this extension is built, and
+ * ``AmpCore`` that of ``AnalogHVAmp`` (drivers/hvamp.py); the pure-Python ``PyCore`` and
+ * ``PyAmpCore`` (drivers/daq_core.py) are the same code line for line, the reference
  * the tests hold this one to (tests/test_daq_core.py: the same exchanges through both, every
  * tick's index, reading, lateness and every byte written compared).  What is here is what runs
  * every tick or every frame of the stream: the next sample, its reading and lateness, the
@@ -35,11 +36,12 @@ typedef struct {
     double vout, lo0, lsb0, ref, period_s, blate, t_read;
     PyObject *c0, *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
     PyObject *rx_seq, *expect_idx, *t_ref; /* None or a number, as in Python */
+    long long device_flags, delay_samples;
+    char armed, arm_confirmed, measuring, skip_backlog, progress_pending, connected; /* bools */
 } Core;
 
 static PyObject *ProtocolError; /* gripperd.drivers.daq_protocol.ProtocolError */
-static PyObject *s_refill, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_armed, *s_arm_confirmed,
-    *s_device_flags, *s_skip_backlog, *s_measuring, *s_echoes, *s_delay_samples, *s_seq_gaps,
+static PyObject *s_refill, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_echoes, *s_seq_gaps,
     *s_lost_samples, *s_lost_spans, *s_out_of_order, *s_late_arrival_frames,
     *s_saturated_samples, *s_late_output_frames, *s_clamped_output_frames,
     *s_tx_overrun_frames, *s_delay_mismatch_frames;
@@ -63,14 +65,6 @@ static int attr_true(PyObject *obj, PyObject *name) {
     if (v == NULL) return -1;
     int r = PyObject_IsTrue(v);
     Py_DECREF(v);
-    return r;
-}
-
-static int set_ll(PyObject *obj, PyObject *name, long long x) {
-    PyObject *n = PyLong_FromLongLong(x);
-    if (n == NULL) return -1;
-    int r = PyObject_SetAttr(obj, name, n);
-    Py_DECREF(n);
     return r;
 }
 
@@ -182,24 +176,13 @@ static void put_code(Core *self, long long at, int16_t code) {
     daq_put_i16((uint8_t *)PyByteArray_AS_STRING(self->obuf) + at, code);
 }
 
-static PyObject *Core_queue_output(Core *self, PyObject *code) {
+/* The code (an int16 already checked) for the current sample: a run of consecutive tags grows,
+ * a second write in a tick replaces its code, anything else closes the run (_q_runs). */
+static int queue_code(Core *self, long c) {
     if (self->obuf == NULL || !PyByteArray_Check(self->obuf) ||
         PyByteArray_GET_SIZE(self->obuf) < (Py_ssize_t)DAQ_MAX_FRAME) {
         PyErr_SetString(PyExc_RuntimeError, "DAQ core: no output buffer");
-        return NULL;
-    }
-    long c = PyLong_CheckExact(code) ? PyLong_AsLong(code) : DAQ_CODE_MAX + 1L;
-    if (c == -1 && PyErr_Occurred()) { /* beyond a C long: out of range */
-        PyErr_Clear();
-        c = DAQ_CODE_MAX + 1L;
-    }
-    if (c < DAQ_CODE_MIN || c > DAQ_CODE_MAX || !PyLong_CheckExact(code)) {
-        PyObject *r = PyObject_Repr(code);
-        if (r != NULL)
-            PyErr_Format(PyExc_ValueError, "DAC code %U is not an int in %d..%d", r,
-                         DAQ_CODE_MIN, DAQ_CODE_MAX);
-        Py_XDECREF(r);
-        return NULL;
+        return -1;
     }
     long long tag = self->cur_id, n = self->q_n;
     if (n) {
@@ -208,26 +191,45 @@ static PyObject *Core_queue_output(Core *self, PyObject *code) {
             if (n < MAX_OUTPUTS_PER_FRAME) {
                 put_code(self, OUT_AT + 2 * n, (int16_t)c);
                 self->q_n = n + 1;
-                Py_RETURN_NONE;
+                return 0;
             }
         } else if (tag == nxt - 1) {
             put_code(self, OUT_AT + 2 * n - 2, (int16_t)c);
-            Py_RETURN_NONE;
+            return 0;
         }
         const char *b = PyByteArray_AS_STRING(self->obuf);
         PyObject *run = Py_BuildValue("(LLy#)", self->q_first, n, b + OUT_AT,
                                       (Py_ssize_t)(2 * n));
-        if (run == NULL) return NULL;
-        int r = self->q_runs != NULL && PyList_Check(self->q_runs) ? PyList_Append(self->q_runs, run) : -1;
+        if (run == NULL) return -1;
+        int r = self->q_runs != NULL && PyList_Check(self->q_runs) ?
+                PyList_Append(self->q_runs, run) : -1;
         Py_DECREF(run);
         if (r < 0) {
             if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no run list");
-            return NULL;
+            return -1;
         }
     }
     put_code(self, OUT_AT, (int16_t)c);
     self->q_first = tag;
     self->q_n = 1;
+    return 0;
+}
+
+static PyObject *Core_queue_output(Core *self, PyObject *code) {
+    long c = PyLong_CheckExact(code) ? PyLong_AsLong(code) : DAQ_CODE_MAX + 1L;
+    if (c == -1 && PyErr_Occurred()) { /* beyond a C long: out of range */
+        PyErr_Clear();
+        c = DAQ_CODE_MAX + 1L;
+    }
+    if (c < DAQ_CODE_MIN || c > DAQ_CODE_MAX) {
+        PyObject *r = PyObject_Repr(code);
+        if (r != NULL)
+            PyErr_Format(PyExc_ValueError, "DAC code %U is not an int in %d..%d", r,
+                         DAQ_CODE_MIN, DAQ_CODE_MAX);
+        Py_XDECREF(r);
+        return NULL;
+    }
+    if (queue_code(self, c) < 0) return NULL;
     Py_RETURN_NONE;
 }
 
@@ -281,11 +283,8 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
     /* the device state, as _device_state (inlined: this runs once per block); a change of
      * the arming state goes to _device_state itself */
     {
-        int armed = attr_true(me, s_armed);
-        if (armed < 0) goto done;
-        int confirmed = attr_true(me, s_arm_confirmed);
-        if (confirmed < 0) goto done;
-        if ((armed && (flags & DAQ_F_WATCHDOG_TRIPPED)) || (confirmed && !(flags & DAQ_F_ARMED))) {
+        if ((self->armed && (flags & DAQ_F_WATCHDOG_TRIPPED)) ||
+            (self->arm_confirmed && !(flags & DAQ_F_ARMED))) {
             PyObject *r = PyObject_CallMethod(me, "_device_state", "Ll", seq, flags);
             if (r == NULL) goto done;
             Py_DECREF(r);
@@ -299,7 +298,7 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
             PyObject *sv = PyLong_FromLongLong(seq);
             if (sv == NULL) goto done;
             set_obj(&self->rx_seq, sv);
-            if (set_ll(me, s_device_flags, flags) < 0) goto done;
+            self->device_flags = flags;
         }
     }
     long long k = n * ch;
@@ -317,9 +316,7 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
         long long exp = PyLong_AsLongLong(self->expect_idx);
         if (exp == -1 && PyErr_Occurred()) goto done;
         first = unwrap(idx, exp);
-        int skip = attr_true(me, s_skip_backlog);
-        if (skip < 0) goto done;
-        if (!skip) {
+        if (!self->skip_backlog) {
             if (first > exp) {
                 if (add_count(st, s_lost_samples, first - exp) < 0) goto done;
                 if (add_count(st, s_lost_spans, 1) < 0) goto done;
@@ -403,9 +400,7 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
     if (flags & DAQ_F_ECHO_VALID) {
         long long t = unwrap(tag, first);
         long long d = unwrap(applied, first) - t;
-        int measuring = attr_true(me, s_measuring);
-        if (measuring < 0) goto done;
-        if (measuring) {
+        if (self->measuring) {
             PyObject *echoes = PyObject_GetAttr(me, s_echoes);
             if (echoes == NULL) goto done;
             PyObject *pair = Py_BuildValue("(LL)", t, d);
@@ -414,11 +409,7 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
             Py_DECREF(echoes);
             if (r < 0) goto done;
         } else {
-            PyObject *dv = PyObject_GetAttr(me, s_delay_samples);
-            if (dv == NULL) goto done;
-            long long delay = PyLong_AsLongLong(dv);
-            Py_DECREF(dv);
-            if (delay == -1 && PyErr_Occurred()) goto done;
+            long long delay = self->delay_samples;
             if (delay >= 0 && d != delay && add_count(st, s_delay_mismatch_frames, 1) < 0)
                 goto done;
         }
@@ -525,6 +516,7 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     }
     self->ch = 1;
     self->period_s = 1.0;
+    self->delay_samples = -1;
     return (PyObject *)self;
 }
 
@@ -557,6 +549,14 @@ static PyMemberDef Core_members[] = {
     M("_rx_seq", T_OBJECT_EX, rx_seq),
     M("_expect_idx", T_OBJECT_EX, expect_idx),
     M("_t_ref", T_OBJECT_EX, t_ref),
+    M("device_flags", T_LONGLONG, device_flags),
+    M("delay_samples", T_LONGLONG, delay_samples),
+    M("armed", T_BOOL, armed),
+    M("_arm_confirmed", T_BOOL, arm_confirmed),
+    M("_measuring", T_BOOL, measuring),
+    M("_skip_backlog", T_BOOL, skip_backlog),
+    M("_progress_pending", T_BOOL, progress_pending),
+    M("connected", T_BOOL, connected),
     {NULL, 0, 0, 0, NULL},
 };
 #undef M
@@ -595,6 +595,153 @@ static PyTypeObject CoreType = {
     .tp_methods = Core_methods,
 };
 
+/* ------------------------------------------------------------------ the analog amplifier's write
+ * AmpCore: the base class of drivers/hvamp.py AnalogHVAmp when this extension is built
+ * (PyAmpCore, drivers/daq_core.py, is the same in Python): clamp to [0, max_voltage_V] (NaN ->
+ * 0), limit the slew per sample, quantise to the DAC code, queue it on the DAQ.  On a DAQ whose
+ * core is this one, the DAQ's state is read and the code queued in C; on any other DacLink
+ * through its Python attributes. */
+typedef struct {
+    PyObject_HEAD
+    PyObject *daq;
+    double max_voltage_V, slew, code_per_V, code_off, last, prev;
+    long long top, tick, clamped, slewed;
+} AmpCore;
+
+static PyObject *link_zero(PyObject *daq) {
+    PyObject *z = PyObject_GetAttrString(daq, "zero_code");
+    if (z == NULL) return NULL;
+    PyObject *r = PyObject_CallMethod(daq, "queue_output", "O", z);
+    Py_DECREF(z);
+    return r;
+}
+
+static PyObject *AmpCore_write_voltage(AmpCore *self, PyObject *arg) {
+    double volts = PyFloat_AsDouble(arg);
+    if (volts == -1.0 && PyErr_Occurred()) return NULL;
+    PyObject *daq = self->daq;
+    if (daq == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "amplifier: no DAQ");
+        return NULL;
+    }
+    int fast = PyObject_TypeCheck(daq, &CoreType);
+    int armed;
+    long long t;
+    if (fast) {
+        armed = ((Core *)daq)->armed;
+        t = ((Core *)daq)->cur_id;
+    } else {
+        PyObject *a = PyObject_GetAttrString(daq, "armed");
+        if (a == NULL) return NULL;
+        armed = PyObject_IsTrue(a);
+        Py_DECREF(a);
+        if (armed < 0) return NULL;
+        PyObject *c = PyObject_GetAttrString(daq, "cur_id");
+        if (c == NULL) return NULL;
+        t = PyLong_AsLongLong(c);
+        Py_DECREF(c);
+        if (t == -1 && PyErr_Occurred()) return NULL;
+    }
+    if (!armed) {
+        self->last = self->prev = 0.0;
+        return link_zero(daq);
+    }
+    if (volts > 0.0) { /* NaN fails this */
+        if (volts > self->max_voltage_V) {
+            volts = self->max_voltage_V;
+            self->clamped++;
+        }
+    } else {
+        volts = 0.0;
+    }
+    if (t != self->tick) {
+        self->tick = t;
+        self->prev = self->last;
+    }
+    double prev = self->prev, s = self->slew;
+    if (volts > prev + s) {
+        volts = prev + s;
+        self->slewed++;
+    } else if (volts < prev - s) {
+        volts = prev - s;
+        self->slewed++;
+    }
+    self->last = volts;
+    double x = volts * self->code_per_V + self->code_off; /* >= 0.5: the cast floors (int()) */
+    long code = x < 65536.0 ? (long)x + DAQ_CODE_MIN : DAQ_CODE_MAX + 1L;
+    if (code >= self->top) code = (long)self->top;
+    if (fast) {
+        if (code < DAQ_CODE_MIN || code > DAQ_CODE_MAX) {
+            PyErr_Format(PyExc_ValueError, "DAC code %ld is not an int in %d..%d", code,
+                         DAQ_CODE_MIN, DAQ_CODE_MAX);
+            return NULL;
+        }
+        if (queue_code((Core *)daq, code) < 0) return NULL;
+        Py_RETURN_NONE;
+    }
+    return PyObject_CallMethod(daq, "queue_output", "l", code);
+}
+
+static int AmpCore_traverse(AmpCore *self, visitproc visit, void *arg) {
+    Py_VISIT(self->daq);
+    return 0;
+}
+
+static int AmpCore_clear(AmpCore *self) {
+    Py_CLEAR(self->daq);
+    return 0;
+}
+
+static void AmpCore_dealloc(AmpCore *self) {
+    PyObject_GC_UnTrack(self);
+    AmpCore_clear(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *AmpCore_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
+    (void)args;
+    (void)kwds;
+    AmpCore *self = (AmpCore *)type->tp_alloc(type, 0);
+    if (self != NULL) self->tick = -1;
+    return (PyObject *)self;
+}
+
+#define A(name, type, field) {name, type, offsetof(AmpCore, field), 0, NULL}
+static PyMemberDef AmpCore_members[] = {
+    A("_daq", T_OBJECT_EX, daq),
+    A("max_voltage_V", T_DOUBLE, max_voltage_V),
+    A("_slew", T_DOUBLE, slew),
+    A("_code_per_V", T_DOUBLE, code_per_V),
+    A("_code_off", T_DOUBLE, code_off),
+    A("_last", T_DOUBLE, last),
+    A("_prev", T_DOUBLE, prev),
+    A("_top", T_LONGLONG, top),
+    A("_tick", T_LONGLONG, tick),
+    A("clamped", T_LONGLONG, clamped),
+    A("slewed", T_LONGLONG, slewed),
+    {NULL, 0, 0, 0, NULL},
+};
+#undef A
+
+static PyMethodDef AmpCore_methods[] = {
+    {"write_voltage", (PyCFunction)AmpCore_write_voltage, METH_O,
+     "Command the actuator voltage for the interval that starts at the current sample."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject AmpCoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "gripperd.drivers._daqcore.AmpCore",
+    .tp_doc = "The analog amplifier's per-sample write (C).",
+    .tp_basicsize = sizeof(AmpCore),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_BASETYPE | Py_TPFLAGS_HAVE_GC,
+    .tp_new = AmpCore_new,
+    .tp_dealloc = (destructor)AmpCore_dealloc,
+    .tp_traverse = (traverseproc)AmpCore_traverse,
+    .tp_clear = (inquiry)AmpCore_clear,
+    .tp_members = AmpCore_members,
+    .tp_methods = AmpCore_methods,
+};
+
 /* ------------------------------------------------------------------ the module */
 static int intern(PyObject **slot, const char *name) {
     *slot = PyUnicode_InternFromString(name);
@@ -611,10 +758,7 @@ PyMODINIT_FUNC PyInit__daqcore(void) {
     struct { PyObject **slot; const char *name; } names[] = {
         {&s_refill, "_refill"}, {&s_decoder, "decoder"}, {&s_buf, "_buf"},
         {&s_discarding, "_discarding"}, {&s_frames, "frames"},
-        {&s_stats, "stats"}, {&s_armed, "armed"}, {&s_arm_confirmed, "_arm_confirmed"},
-        {&s_device_flags, "device_flags"}, {&s_skip_backlog, "_skip_backlog"},
-        {&s_measuring, "_measuring"}, {&s_echoes, "_echoes"},
-        {&s_delay_samples, "delay_samples"}, {&s_seq_gaps, "seq_gaps"},
+        {&s_stats, "stats"}, {&s_echoes, "_echoes"}, {&s_seq_gaps, "seq_gaps"},
         {&s_lost_samples, "lost_samples"}, {&s_lost_spans, "lost_spans"},
         {&s_out_of_order, "out_of_order"}, {&s_late_arrival_frames, "late_arrival_frames"},
         {&s_saturated_samples, "saturated_samples"},
@@ -630,10 +774,11 @@ PyMODINIT_FUNC PyInit__daqcore(void) {
     ProtocolError = PyObject_GetAttrString(proto, "ProtocolError");
     Py_DECREF(proto);
     if (ProtocolError == NULL) return NULL;
-    if (PyType_Ready(&CoreType) < 0) return NULL;
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&AmpCoreType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;
     if (PyModule_AddObjectRef(m, "Core", (PyObject *)&CoreType) < 0 ||
+        PyModule_AddObjectRef(m, "AmpCore", (PyObject *)&AmpCoreType) < 0 ||
         PyModule_AddIntConstant(m, "OUTPUT_CODES_AT", OUT_AT) < 0 ||
         PyModule_AddIntConstant(m, "MAX_OUTPUTS_PER_FRAME", MAX_OUTPUTS_PER_FRAME) < 0 ||
         PyModule_AddIntConstant(m, "DATA_CODES_AT", 24) < 0 ||

@@ -1,20 +1,22 @@
-"""The DAQ driver's per-sample and per-frame path: ``Core``, the base class of ``SerialDaq``.
+"""The DAQ driver's per-sample and per-frame path: ``Core``, the base class of ``SerialDaq``, and
+``AmpCore``, the base of ``AnalogHVAmp`` (drivers/hvamp.py).
 
-What runs every tick (the next sample, its reading and lateness, the output queue) and every
-DATA or OUTPUT frame (a DATA frame's bookkeeping, the OUTPUT frame's bytes) is here, apart from
-the driver's control flow (drivers/daq.py), in two implementations of the same code:
+What runs every tick (the next sample, its reading and lateness, the amplifier's write and the
+output queue) and every DATA or OUTPUT frame (a DATA frame's bookkeeping, the OUTPUT frame's
+bytes) is here, apart from the drivers' control flow (drivers/daq.py, drivers/hvamp.py), in two
+implementations of the same code:
 
 * ``drivers/_daqcore.c`` (the extension ``gripperd.drivers._daqcore``, built by
   ``pip install`` with the package): the OUTPUT frame is encoded by the firmware's own codec
   (firmware/src/proto.c), so host and device share one;
-* ``PyCore`` below, line for line the same in Python: the reference, and the fallback where no
-  C compiler built the extension.
+* ``PyCore`` and ``PyAmpCore`` below, line for line the same in Python: the reference, and the
+  fallback where no C compiler built the extension.
 
 ``tests/test_daq_core.py`` runs the same exchanges through both and compares every tick's
-index, reading and lateness, every counter and every byte written.  ``CORE`` says which one
-``Core`` is; ``GRIPPERD_DAQ_CORE=python`` in the environment selects the Python one.  The state
-both share with drivers/daq.py lives under the same attribute names (``_j``, ``_f0``, ``cur_id``,
-``vout``, ...; in C as members of the object).
+index, reading and lateness, every counter and every byte written.  ``CORE`` says which ones
+``Core`` and ``AmpCore`` are; ``GRIPPERD_DAQ_CORE=python`` in the environment selects Python.
+The state both share with drivers/daq.py lives under the same attribute names (``_j``, ``_f0``,
+``cur_id``, ``vout``, ...; in C as members of the object).
 """
 
 from __future__ import annotations
@@ -243,7 +245,55 @@ class PyCore:
                 st.delay_mismatch_frames += 1
 
 
-def _c_core() -> type | None:
+class PyAmpCore:
+    """The analog amplifier's per-sample write in Python (drivers/_daqcore.c ``AmpCore`` is the
+    same in C): the base of ``drivers.hvamp.AnalogHVAmp``, whose ``__init__`` sets the
+    attributes."""
+
+    _daq: Any
+    max_voltage_V: float
+    _slew: float
+    _code_per_V: float
+    _code_off: float
+    _top: int
+    _last: float
+    _prev: float
+    _tick: int
+    clamped: int
+    slewed: int
+
+    def write_voltage(self, volts: float) -> None:
+        """Command the actuator voltage for the interval that starts at the current sample:
+        clamped to [0, max_voltage_V] (NaN -> 0), slew-limited per sample, quantised to the
+        DAC code and queued on the DAQ."""
+        daq = self._daq
+        if not daq.armed:
+            self._last = self._prev = 0.0
+            daq.queue_output(daq.zero_code)
+            return
+        if volts > 0.0:  # NaN fails this
+            if volts > self.max_voltage_V:
+                volts = self.max_voltage_V
+                self.clamped += 1
+        else:
+            volts = 0.0
+        t = daq.cur_id
+        if t != self._tick:
+            self._tick = t
+            self._prev = self._last
+        prev, s = self._prev, self._slew
+        if volts > prev + s:
+            volts = prev + s
+            self.slewed += 1
+        elif volts < prev - s:
+            volts = prev - s
+            self.slewed += 1
+        self._last = volts
+        code = int(volts * self._code_per_V + self._code_off) + CODE_MIN
+        daq.queue_output(code if code < self._top else self._top)
+
+
+def _c_core() -> tuple[type, type] | None:
     """The C core, when it is built and agrees with the protocol's layout."""
     try:
         from gripperd.drivers import _daqcore  # type: ignore[attr-defined]
@@ -254,11 +304,12 @@ def _c_core() -> type | None:
     if layout != (dp.OUTPUT_CODES_AT, dp.DATA_CODES_AT, dp.MAX_FRAME, MAX_OUTPUTS_PER_FRAME):
         raise ImportError(f"gripperd.drivers._daqcore was built for another protocol layout "
                           f"{layout}: rebuild it (pip install -e .)")
-    return _daqcore.Core
+    return _daqcore.Core, _daqcore.AmpCore
 
 
-CCore = _c_core()
-"""The C core (drivers/_daqcore.c), or None when it is not built."""
+CCore, CAmpCore = _c_core() or (None, None)
+"""The C cores (drivers/_daqcore.c), or None when they are not built."""
 CORE = "python" if CCore is None or os.environ.get("GRIPPERD_DAQ_CORE") == "python" else "c"
-"""Which implementation ``Core`` is: "c" or "python"."""
+"""Which implementation ``Core`` and ``AmpCore`` are: "c" or "python"."""
 Core: type = PyCore if CORE == "python" else CCore  # type: ignore[assignment]
+AmpCore: type = PyAmpCore if CORE == "python" else CAmpCore  # type: ignore[assignment]

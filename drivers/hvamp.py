@@ -3,8 +3,10 @@
 ``AnalogHVAmp`` (``hal.Amplifier``): the loop's path.  The DAQ's analog output drives the
 amplifier input; the actuator sees ``gain x input``.  The driver clamps to [0, V_max] (NaN -> 0),
 limits the slew per sample, quantises to the DAC code and queues it on the DAQ tagged with the
-current sample (drivers/daq.py).  ``enable``/``disable`` switch the DAQ's HV-enable digital line
-through the protocol's ARM/DISARM commands; while disabled the DAC code is the 0 V code.  The
+current sample (drivers/daq.py); that per-sample write is the DAQ core's (drivers/daq_core.py
+``AmpCore``: C where built, ``PyAnalogHVAmp`` is the same on the Python write).
+``enable``/``disable`` switch the DAQ's HV-enable digital line through the protocol's
+ARM/DISARM commands; while disabled the DAC code is the 0 V code.  The
 optional monitor is DAQ channel 1 scaled by ``monitor_V_per_V``.  V_max is also sent to the
 firmware in the limits frame, which clamps every output again.
 
@@ -28,6 +30,7 @@ from typing import Any, Protocol
 
 import serial
 
+from gripperd.drivers.daq_core import AmpCore, PyAmpCore
 from gripperd.drivers.daq_protocol import CODE_MIN, CODE_SPAN
 from gripperd.drivers.hal import DriverError
 
@@ -56,8 +59,9 @@ class DacLink(Protocol):
     def monitor_V(self) -> float: ...
 
 
-class AnalogHVAmp:
-    """``hal.Amplifier`` through the DAQ's analog output and HV-enable line."""
+class _AnalogHVAmpBody:
+    """``hal.Amplifier`` through the DAQ's analog output and HV-enable line; the per-sample
+    ``write_voltage`` is the core's (drivers/daq_core.py ``AmpCore``)."""
 
     def __init__(self, daq: DacLink, *, gain_V_per_V: float, max_voltage_V: float,
                  slew_V_per_s: float, monitor_V_per_V: float | None = None) -> None:
@@ -85,34 +89,6 @@ class AnalogHVAmp:
         """The DAC code for an actuator voltage (no clamping, no slew)."""
         return int(volts * self._code_per_V + self._code_off) + CODE_MIN
 
-    def write_voltage(self, volts: float) -> None:
-        """Command the actuator voltage for the interval that starts at the current sample."""
-        daq = self._daq
-        if not daq.armed:
-            self._last = self._prev = 0.0
-            daq.queue_output(daq.zero_code)
-            return
-        if volts > 0.0:  # NaN fails this
-            if volts > self.max_voltage_V:
-                volts = self.max_voltage_V
-                self.clamped += 1
-        else:
-            volts = 0.0
-        t = daq.cur_id
-        if t != self._tick:
-            self._tick = t
-            self._prev = self._last
-        prev, s = self._prev, self._slew
-        if volts > prev + s:
-            volts = prev + s
-            self.slewed += 1
-        elif volts < prev - s:
-            volts = prev - s
-            self.slewed += 1
-        self._last = volts
-        code = int(volts * self._code_per_V + self._code_off) + CODE_MIN
-        daq.queue_output(code if code < self._top else self._top)
-
     def enable(self) -> None:
         """HV-enable line on (ARM); the output starts from 0 V."""
         self._last = self._prev = 0.0
@@ -131,6 +107,15 @@ class AnalogHVAmp:
         """The amplifier's output voltage from the monitor channel, or ``nan`` without one."""
         m = self.monitor_V_per_V
         return math.nan if m is None else self._daq.monitor_V() / m
+
+
+class AnalogHVAmp(_AnalogHVAmpBody, AmpCore):
+    """``hal.Amplifier`` through the DAQ's analog output and HV-enable line, with the fastest
+    core built (``daq_core.CORE``)."""
+
+
+class PyAnalogHVAmp(_AnalogHVAmpBody, PyAmpCore):
+    """The same with the pure-Python write: the reference the C one is held to (tests)."""
 
 
 class MDT69xSerial:

@@ -19,7 +19,7 @@ from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN, NO_INDEX, Opcode
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.daq_protocol import FrameType as T
 from gripperd.drivers.hal import DriverError
-from gripperd.drivers.hvamp import AnalogHVAmp
+from gripperd.drivers.hvamp import AnalogHVAmp, PyAnalogHVAmp
 from gripperd.drivers.hwconfig import DaqParams, HardwareParams, check_against
 from gripperd.drivers.ms3110 import CapReadout, Ms3110Calibration, MS3110Config
 from tests.conftest import ROOT
@@ -37,6 +37,8 @@ def core(request, monkeypatch):
         pytest.skip("the C core is not built")
     cls = SerialDaq if request.param == "c" else PySerialDaq
     monkeypatch.setitem(globals(), "SerialDaq", cls)
+    monkeypatch.setitem(globals(), "AnalogHVAmp",
+                        AnalogHVAmp if request.param == "c" else PyAnalogHVAmp)
     return request.param
 
 

@@ -11,16 +11,16 @@ import random
 
 import pytest
 
-from gripperd.drivers import daq, daq_core
+from gripperd.drivers import daq, daq_core, hvamp
 from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.hal import DriverError
-from gripperd.drivers.hvamp import AnalogHVAmp
 from tests.serial_fakes import FakeFirmware
 from tests.test_daq import params
 
 CORES = {"c": daq.SerialDaq, "python": daq.PySerialDaq}
+AMPS = {daq.SerialDaq: hvamp.AnalogHVAmp, daq.PySerialDaq: hvamp.PyAnalogHVAmp}
 
 
 def test_the_c_core_is_built_and_in_use():
@@ -29,7 +29,9 @@ def test_the_c_core_is_built_and_in_use():
         pytest.skip("the Python core was asked for")
     assert daq_core.CCore is not None, "gripperd.drivers._daqcore is not built: pip install -e ."
     assert daq_core.CORE == "c" and issubclass(daq.SerialDaq, daq_core.CCore)
+    assert issubclass(hvamp.AnalogHVAmp, daq_core.CAmpCore)
     assert not issubclass(daq.PySerialDaq, daq_core.CCore)
+    assert not issubclass(hvamp.PyAnalogHVAmp, daq_core.CAmpCore)
 
 
 def _vout_code(j: int) -> int:
@@ -55,7 +57,7 @@ def run(cls: type, seed: int, block: int, ticks: int = 1500) -> dict:
     d.connect()
     clock = daq.DeviceClock(d)
     readout = daq.DaqReadout(d)
-    amp = AnalogHVAmp(d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=2e5)
+    amp = AMPS[cls](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=2e5)
     trace: list[tuple] = []
     for i in range(ticks):
         if i == 20:
@@ -149,7 +151,7 @@ def test_a_state_change_and_a_sequence_gap_in_one_frame_count_the_gap_once(core)
                     sleep=fw.clock.sleep)
     d.connect()
     clock = daq.DeviceClock(d)
-    amp = AnalogHVAmp(d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
+    amp = AMPS[CORES[core]](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
     clock.wait()
     amp.enable()
     for _ in range(6):
@@ -163,3 +165,31 @@ def test_a_state_change_and_a_sequence_gap_in_one_frame_count_the_gap_once(core)
         for _ in range(4):
             clock.wait()
     assert d.stats.seq_gaps == gaps + 5 and d.stats.watchdog_trips == 1
+
+
+@pytest.mark.parametrize("amp_cls", [hvamp.AnalogHVAmp, hvamp.PyAnalogHVAmp])
+@pytest.mark.parametrize("daq_cls", [daq.SerialDaq, daq.PySerialDaq])
+def test_either_amplifier_write_drives_either_core_alike(daq_cls, amp_cls):
+    """The C amplifier write on a DAQ of the other core goes through its Python attributes and
+    gives the same codes (the path a DacLink other than SerialDaq takes)."""
+    got = {}
+    for a in (hvamp.AnalogHVAmp, amp_cls):
+        fw = FakeFirmware(delay=0, block=3)
+        d = daq_cls(params(block_samples=3), hv_max_V=200.0, gain_V_per_V=20.0,
+                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
+                    sleep=fw.clock.sleep)
+        d.connect()
+        clock = daq.DeviceClock(d)
+        amp = a(d, gain_V_per_V=20.0, max_voltage_V=150.0, slew_V_per_s=4e5)
+        clock.wait()
+        n0 = len(fw.host_frames)
+        for i in range(40):
+            if i == 5:
+                amp.enable()
+            clock.wait()
+            amp.write_voltage([0.0, 70.0, 260.0, math.nan, -5.0, 149.99][i % 6])
+        d.flush()
+        got[a] = ([(f.idx, dp.parse_output(f)) for f in fw.host_frames[n0:]
+                   if f.type == dp.FrameType.OUTPUT], amp.clamped, amp.slewed)
+    assert got[hvamp.AnalogHVAmp] == got[amp_cls]
+    assert got[amp_cls][1] > 0 and got[amp_cls][2] > 0
