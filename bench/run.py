@@ -625,13 +625,16 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
         "out, the figure the loop's budget sees. The null-rig tick (simulated-rig path without "
         f"plant, same design, same instrumentation): p50 {fmt_us(nt['p50_s'])}, p99 "
         f"{fmt_us(nt['p99_s'])} (median over repeats: {sp(sprd, 'h_null_p50_s')} / "
-        f"{sp(sprd, 'h_null_p99_s')} µs). Instrumentation: "
-        f"{h0['null']['instrumentation_s'] * US:.2f} µs a tick on both sides.",
+        f"{sp(sprd, 'h_null_p99_s')} µs). Both sides carry the same instrumentation (a time "
+        "stamp at each `wait`). Means (a plain run without stamps) are given where they add "
+        "something; a plain run is a single figure with its own spread, the percentiles are "
+        "what to compare.",
         "",
         "Scripted link (in-process, pre-encoded DATA frames, OUTPUT frames swallowed): the "
         "driver's own cost.",
         "",
-        f"The driver runs on its {h0.get('core', 'python')} core (drivers/daq_core.py). *Ratio, "
+        f"The driver runs on its {'C' if h0.get('core') == 'c' else 'Python'} core "
+        "(drivers/daq_core.py). *Ratio, "
         "same blocks*: per block against the null rig's ticks summed over blocks of the same "
         "size (the acceptance figure: at p99 both sides then hold the telemetry hand-off, every "
         "200 ticks, in the same share of blocks); *per block / null tick*: against the null "
@@ -639,8 +642,8 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
         "",
         "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | null rig per "
         "block p50 / p99 (µs) | ratio, same blocks, p50 / p99 | per block / null tick, p50 / "
-        "p99 | per tick p50 / p99 | mean ratio |",
-        "|---|---|---|---|---|---|---|---|",
+        "p99 | per tick p50 / p99 |",
+        "|---|---|---|---|---|---|---|",
     ]
     for blk in h0["blocks"]:
         L.append(f"| {blk} | {sp(sprd, f'h_{blk}_tick_p50_s')} / {sp(sprd, f'h_{blk}_tick_p99_s')}"
@@ -653,8 +656,7 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
                  f"{sp(sprd, f'h_{blk}_ratio_p50_s', 1)}× / "
                  f"{sp(sprd, f'h_{blk}_ratio_p99_s', 1)}× | "
                  f"{sp(sprd, f'h_{blk}_tickratio_p50_s', 1)}× / "
-                 f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× | "
-                 f"{sp(sprd, f'h_{blk}_mean_ratio', 1)}× |")
+                 f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× |")
     if h0.get("python_core"):
         L += [
             "",
@@ -663,34 +665,34 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
             "same scripted link:",
             "",
             "| block | Python core: per block p50 / p99 (µs) | ratio, same blocks, p50 / p99 | "
-            "mean (µs) | C core: mean (µs) |",
-            "|---|---|---|---|---|",
+            "C core: per block p50 / p99 (µs) |",
+            "|---|---|---|---|",
         ]
         for blk in h0["python_core"]:
             L.append(f"| {blk} | {sp(sprd, f'h_{blk}_py_block_p50_s')} / "
                      f"{sp(sprd, f'h_{blk}_py_block_p99_s')} | "
                      f"{sp(sprd, f'h_{blk}_py_sameratio_p50_s', 1, '{:.2f}')}× / "
                      f"{sp(sprd, f'h_{blk}_py_sameratio_p99_s', 1, '{:.2f}')}× | "
-                     f"{sp(sprd, f'h_{blk}_py_mean_s')} | {sp(sprd, f'h_{blk}_after_mean_s')} |")
+                     f"{sp(sprd, f'h_{blk}_block_p50_s')} / {sp(sprd, f'h_{blk}_block_p99_s')} |")
     if h0.get("baseline"):
         L += [
             "",
-            f"Before/after the cheap data path, same run, same scripted link (the driver of "
-            f"commit {h0['baseline_rev']}: Python COBS, a `Frame` and lists per sample, a list "
-            "per output run), whole tick including the null-rig-equivalent work:",
+            f"Before the cheap data path and now, same run, same scripted link (before: the "
+            f"driver of commit {h0['baseline_rev']}, Python COBS, a `Frame` and lists per "
+            "sample, a list per output run, the amplifier's Python write; now: the default "
+            "core, above), whole tick including the null-rig-equivalent work:",
             "",
-            "| block | before: mean / per block p50 / p99 (µs) | after: mean (µs) | driver cost "
-            "per tick over the null rig, before → after (µs, mean) |",
+            "| block | before: per block p50 / p99 (µs) | now: per block p50 / p99 (µs) | the "
+            "driver's cost per tick, per block p50 less the null rig's: before → now (µs) |",
             "|---|---|---|---|",
         ]
-        null_mean = h0["null"]["plain_mean_s"]
         for blk in h0["blocks"]:
-            L.append(f"| {blk} | {sp(sprd, f'h_{blk}_before_mean_s')} / "
-                     f"{sp(sprd, f'h_{blk}_before_block_p50_s')} / "
+            null_blk = sprd[f"h_{blk}_nullblock_p50_s"]["median"]
+            L.append(f"| {blk} | {sp(sprd, f'h_{blk}_before_block_p50_s')} / "
                      f"{sp(sprd, f'h_{blk}_before_block_p99_s')} | "
-                     f"{sp(sprd, f'h_{blk}_after_mean_s')} | "
-                     f"{(sprd[f'h_{blk}_before_mean_s']['median'] - null_mean) * US:.2f} → "
-                     f"{(sprd[f'h_{blk}_after_mean_s']['median'] - null_mean) * US:.2f} |")
+                     f"{sp(sprd, f'h_{blk}_block_p50_s')} / {sp(sprd, f'h_{blk}_block_p99_s')} | "
+                     f"{(sprd[f'h_{blk}_before_block_p50_s']['median'] - null_blk) * US:.2f} → "
+                     f"{(sprd[f'h_{blk}_block_p50_s']['median'] - null_blk) * US:.2f} |")
     L += ["", "Lockstep emulator over a pty (`gripperd emulate --lockstep`, its own process: "
           "its plant, firmware core and pty I/O are in every tick), once:", "",
           "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ticks/s | "
