@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench soak clean install-service schemas
+.PHONY: demo test lint bench soak clean install-service schemas daqcore-san
 
 # the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec);
 # without a C compiler it is left out and the driver runs its Python core (drivers/daq_core.py)
@@ -23,8 +23,22 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
 
-test: $(STAMP) lint firmware-check
+test: $(STAMP) lint firmware-check daqcore-san
 	$(BIN)/python -m pytest
+
+# The DAQ driver's C core (drivers/_daqcore.c) built with ASan+UBSan, under its tests: both cores
+# compared on scripted sessions and on fuzzed link bytes, and the driver's tests on it
+SAN_SO := build/san/_daqcore.so
+daqcore-san: $(STAMP)
+	@mkdir -p build/san
+	$(CC) -std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
+	  -fno-sanitize-recover=undefined -Wall -Wextra -Werror -fPIC -shared \
+	  -I"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["include"])')" \
+	  -Ifirmware/include drivers/_daqcore.c firmware/src/proto.c -o $(SAN_SO)
+	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
+	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -q -p no:cacheprovider \
+	  tests/test_daq_core.py tests/test_daq.py
 
 # the JSON Schemas in docs/ (protocol and configuration), generated from the pydantic models
 schemas: $(STAMP)

@@ -108,20 +108,24 @@ static int next_frame(Core *self) {
         return -1;
     }
     PyObject *b = PyList_GET_ITEM(self->frames, fi);
-    if (!PyTuple_Check(b) || PyTuple_GET_SIZE(b) != 5) {
+    if (!PyTuple_CheckExact(b) || PyTuple_GET_SIZE(b) != 5) {
         PyErr_SetString(PyExc_RuntimeError, "DAQ core: a frame is not (first, n, ch, codes, c0)");
         return -1;
     }
+    Py_INCREF(b); /* held while its ints are read: nothing may pull it from under us */
     long long f0, fn, ch;
     if (as_ll(PyTuple_GET_ITEM(b, 0), &f0) < 0 || as_ll(PyTuple_GET_ITEM(b, 1), &fn) < 0 ||
-        as_ll(PyTuple_GET_ITEM(b, 2), &ch) < 0)
+        as_ll(PyTuple_GET_ITEM(b, 2), &ch) < 0) {
+        Py_DECREF(b);
         return -1;
+    }
     self->fi = fi;
     self->f0 = f0;
     self->fn = fn;
     self->ch = ch;
     Py_XSETREF(self->codes, Py_NewRef(PyTuple_GET_ITEM(b, 3)));
     Py_XSETREF(self->c0, Py_NewRef(PyTuple_GET_ITEM(b, 4)));
+    Py_DECREF(b);
     self->blate = (double)(self->last - f0 - fn + 1) * self->period_s;
     return 0;
 }
@@ -375,20 +379,22 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
         double per = self->period_s;
         double obs = self->t_read - (double)(first + n) * per;
         double step = (double)n * per * DRIFT_ALLOWANCE;
-        if (self->t_ref == Py_None) {
-            set_obj(&self->t_ref, PyFloat_FromDouble(obs));
-        } else {
-            double ref = PyFloat_AsDouble(self->t_ref);
+        double ref = 0.0, next;
+        int late = 0;
+        if (self->t_ref != Py_None) {
+            ref = PyFloat_AsDouble(self->t_ref);
             if (ref == -1.0 && PyErr_Occurred()) goto done;
-            if (obs < ref + step) {
-                set_obj(&self->t_ref, PyFloat_FromDouble(obs));
-            } else {
-                set_obj(&self->t_ref, PyFloat_FromDouble(ref + step));
-                if (obs - ref > (double)n * per && add_count(st, s_late_arrival_frames, 1) < 0)
-                    goto done;
-            }
         }
-        if (self->t_ref == NULL) goto done;
+        if (self->t_ref == Py_None || obs < ref + step) {
+            next = obs;
+        } else {
+            next = ref + step;
+            late = obs - ref > (double)n * per;
+        }
+        PyObject *nref = PyFloat_FromDouble(next);
+        if (nref == NULL) goto done;
+        set_obj(&self->t_ref, nref);
+        if (late && add_count(st, s_late_arrival_frames, 1) < 0) goto done;
     }
     if (sat && add_count(st, s_saturated_samples, sat) < 0) goto done;
     if (flags & (DAQ_F_OUTPUT_LATE | DAQ_F_OUTPUT_CLAMPED | DAQ_F_TX_OVERRUN)) {

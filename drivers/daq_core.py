@@ -21,7 +21,10 @@ The state both share with drivers/daq.py lives under the same attribute names (`
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import os
+import sys
 from typing import Any
 
 from gripperd.drivers import daq_protocol as dp
@@ -294,11 +297,22 @@ class PyAmpCore:
 
 
 def _c_core() -> tuple[type, type] | None:
-    """The C core, when it is built and agrees with the protocol's layout."""
-    try:
-        from gripperd.drivers import _daqcore  # type: ignore[attr-defined]
-    except ImportError:
-        return None
+    """The C cores, when they are built and agree with the protocol's layout
+    (``GRIPPERD_DAQ_CORE_LIB``: the extension from that file instead, e.g. a sanitizer build)."""
+    lib = os.environ.get("GRIPPERD_DAQ_CORE_LIB")
+    if lib:
+        name = "gripperd.drivers._daqcore"
+        spec = importlib.util.spec_from_loader(
+            name, importlib.machinery.ExtensionFileLoader(name, lib))
+        assert spec is not None
+        _daqcore = importlib.util.module_from_spec(spec)
+        sys.modules[name] = _daqcore
+        spec.loader.exec_module(_daqcore)  # type: ignore[union-attr]
+    else:
+        try:
+            from gripperd.drivers import _daqcore  # type: ignore[attr-defined]
+        except ImportError:
+            return None
     layout = (_daqcore.OUTPUT_CODES_AT, _daqcore.DATA_CODES_AT, _daqcore.MAX_FRAME,
               _daqcore.MAX_OUTPUTS_PER_FRAME)
     if layout != (dp.OUTPUT_CODES_AT, dp.DATA_CODES_AT, dp.MAX_FRAME, MAX_OUTPUTS_PER_FRAME):

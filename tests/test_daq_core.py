@@ -8,8 +8,11 @@ from __future__ import annotations
 import math
 import os
 import random
+import struct
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from gripperd.drivers import daq, daq_core, hvamp
 from gripperd.drivers import daq_protocol as dp
@@ -193,3 +196,72 @@ def test_either_amplifier_write_drives_either_core_alike(daq_cls, amp_cls):
                    if f.type == dp.FrameType.OUTPUT], amp.clamped, amp.slewed)
     assert got[hvamp.AnalogHVAmp] == got[amp_cls]
     assert got[amp_cls][1] > 0 and got[amp_cls][2] > 0
+
+
+def _streaming(cls: type):
+    fw = FakeFirmware(delay=2, block=4)
+    d = cls(params(block_samples=4), hv_max_V=200.0, gain_V_per_V=20.0, adc_range_V=(0.0, 5.0),
+            serial_factory=fw, now=fw.clock.now, sleep=fw.clock.sleep)
+    d.connect()
+    daq.DeviceClock(d).wait()
+    return d
+
+
+@st.composite
+def _chunks(draw):
+    """What a link may deliver in one read: DATA frames (any length, channels, flags, codes),
+    other frames, damaged frames (a flipped bit, a cut, a stray 0x00), noise."""
+    out = []
+    for _ in range(draw(st.integers(1, 6))):
+        kind = draw(st.sampled_from(["data", "data", "data", "ack", "noise"]))
+        if kind == "noise":
+            out.append(draw(st.binary(max_size=80)))
+            continue
+        if kind == "ack":
+            payload, t, n = dp.ack_payload(draw(st.integers(0, 0xFFFF)), 4, 0), 4, 0
+        else:
+            ch = draw(st.integers(0, 3))
+            n = draw(st.integers(0, 6))
+            k = draw(st.sampled_from([n * ch, n * ch, max(0, n * ch - 1), n * ch + 1]))
+            codes = draw(st.lists(st.sampled_from([0, 1, -1, CODE_MAX, CODE_MIN, 1234]),
+                                  min_size=k, max_size=k))
+            payload = dp.DATA_HEAD.pack(ch, 0, draw(st.integers(0, 0xFFFFFFFF)),
+                                        draw(st.integers(0, 0xFFFFFFFF)), 0) \
+                + struct.pack(f"<{k}h", *codes)
+            t = dp.FrameType.DATA
+        idx = draw(st.integers(1000, 1300) | st.integers(0, 0xFFFFFFFF))  # near the stream's
+        frame = bytearray(dp.encode_frame(t, draw(st.integers(0, 0xFFFF)), idx, n,
+                                          draw(st.integers(0, 0x3FF)), payload))
+        damage = draw(st.sampled_from(["none", "none", "flip", "cut", "zero"]))
+        if damage == "flip":
+            i = draw(st.integers(0, len(frame) - 1))
+            frame[i] ^= 1 << draw(st.integers(0, 7))
+        elif damage == "cut":
+            frame = frame[:draw(st.integers(0, len(frame)))]
+        elif damage == "zero":
+            frame.insert(draw(st.integers(0, len(frame))), 0)
+        out.append(bytes(frame))
+    return out
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_chunks())
+def test_any_bytes_from_the_link_fare_alike_on_both_cores(chunks):
+    """A fuzz of the per-frame path: whatever bytes arrive, both cores keep the same frames,
+    counters and state (and neither raises anything but the driver's own errors)."""
+    if daq_core.CCore is None:
+        pytest.skip("the C core is not built")
+    result = []
+    for cls in (daq.SerialDaq, daq.PySerialDaq):
+        d = _streaming(cls)
+        seen = []
+        for data in chunks:
+            d._read = lambda block, data=data: data  # the link delivers exactly this
+            try:
+                d._pump(False)
+                seen.append("ok")
+            except DriverError as exc:
+                seen.append(str(exc))
+        result.append((seen, d._in_frames, d.stats.as_dict(), vars(d.decoder.stats).copy(),
+                       d._rx_seq, d._expect_idx, d._t_ref, d.device_flags, d.armed))
+    assert result[0] == result[1]
