@@ -37,7 +37,7 @@ daqcore-san: $(STAMP)
 	  -Ifirmware/include drivers/_daqcore.c firmware/src/proto.c -o $(SAN_SO)
 	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
 	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
-	  GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -q -p no:cacheprovider \
+	  GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
 	  tests/test_daq_core.py tests/test_daq.py
 
 # the JSON Schemas in docs/ (protocol and configuration), generated from the pydantic models
