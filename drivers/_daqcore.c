@@ -41,7 +41,7 @@ typedef struct {
 } Core;
 
 static PyObject *ProtocolError; /* gripperd.drivers.daq_protocol.ProtocolError */
-static PyObject *s_refill, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_echoes, *s_seq_gaps,
+static PyObject *s_refill, *s_scale, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_echoes, *s_seq_gaps,
     *s_lost_samples, *s_lost_spans, *s_out_of_order, *s_late_arrival_frames,
     *s_saturated_samples, *s_late_output_frames, *s_clamped_output_frames,
     *s_tx_overrun_frames, *s_delay_mismatch_frames;
@@ -78,11 +78,15 @@ static long long unwrap(long long idx, long long ref) {
     return ref + d - (1LL << 31);
 }
 
-static int check_frame(Core *self, long long j) {
-    if (!PyTuple_Check(self->c0) || j < 0 || j >= PyTuple_GET_SIZE(self->c0)) {
-        PyErr_SetString(PyExc_RuntimeError, "DAQ core: the current frame holds no such sample");
+/* The code of channel c of the current frame's sample j (its codes: the DATA frame's int16
+ * payload as bytes, channels interleaved), or -1 with an exception. */
+static int code_at(Core *self, long long j, long long c, long *code) {
+    long long at = 2 * (j * self->ch + c);
+    if (!PyBytes_Check(self->codes) || j < 0 || at < 0 || at + 2 > PyBytes_GET_SIZE(self->codes)) {
+        PyErr_SetString(PyExc_IndexError, "DAQ core: the current frame holds no such sample");
         return -1;
     }
+    *code = daq_get_i16((const uint8_t *)PyBytes_AS_STRING(self->codes) + at);
     return 0;
 }
 
@@ -141,12 +145,11 @@ static PyObject *Core_next_sample(Core *self, PyObject *Py_UNUSED(ignored)) {
         if (next_frame(self) < 0) return NULL;
         j = 0;
     }
-    if (check_frame(self, j) < 0) return NULL;
+    long code;
+    if (code_at(self, j, 0, &code) < 0) return NULL;
     self->j = j;
     long long cur = self->f0 + j;
     self->cur_id = cur;
-    long code = PyLong_AsLong(PyTuple_GET_ITEM(self->c0, j));
-    if (code == -1 && PyErr_Occurred()) return NULL;
     self->vout = self->lo0 + (double)(code + 32768) * self->lsb0;
     long long off = PyLong_AsLongLong(self->k_off);
     if (off == -1 && PyErr_Occurred()) return NULL;
@@ -173,6 +176,31 @@ static PyObject *Core_backlog_s(Core *self, PyObject *Py_UNUSED(ignored)) {
 
 static PyObject *Core_read_vout(Core *self, PyObject *Py_UNUSED(ignored)) {
     return PyFloat_FromDouble(self->vout);
+}
+
+/* monitor_V(): channel 1 of the current sample, volts at the ADC (nan without one). */
+static PyObject *Core_monitor_V(Core *self, PyObject *Py_UNUSED(ignored)) {
+    if (self->ch < 2 || !PyBytes_Check(self->codes) || PyBytes_GET_SIZE(self->codes) == 0)
+        return PyFloat_FromDouble(Py_NAN);
+    PyObject *scale = PyObject_GetAttr((PyObject *)self, s_scale);
+    if (scale == NULL) return NULL;
+    PyObject *result = NULL;
+    if (!PyList_Check(scale) || PyList_GET_SIZE(scale) < 2) {
+        result = PyFloat_FromDouble(Py_NAN);
+    } else {
+        PyObject *pair = PyList_GET_ITEM(scale, 1);
+        double lo1, lsb1;
+        long code;
+        if (PyTuple_Check(pair) && PyTuple_GET_SIZE(pair) == 2 &&
+            !((lo1 = PyFloat_AsDouble(PyTuple_GET_ITEM(pair, 0))) == -1.0 && PyErr_Occurred()) &&
+            !((lsb1 = PyFloat_AsDouble(PyTuple_GET_ITEM(pair, 1))) == -1.0 && PyErr_Occurred()) &&
+            code_at(self, self->j, 1, &code) == 0)
+            result = PyFloat_FromDouble(lo1 + (double)(code + 32768) * lsb1);
+        else if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_TypeError, "DAQ core: _scale[1] is not (lo, lsb)");
+    }
+    Py_DECREF(scale);
+    return result;
 }
 
 /* ------------------------------------------------------------------ outputs */
@@ -267,17 +295,12 @@ static int note_flag(PyObject *st, long flags, long bit, PyObject *name) {
 }
 
 /* _on_data(raw): a checked raw DATA frame (Decoder.feed_raw): the device state, the sample
- * index's continuity, the frame queued as (first, n, channels, codes, channel-0 codes), the
+ * index's continuity, the frame queued as (first, n, channels, codes, None) with its codes as
+ * the frame's int16 payload (bytes: no object per sample; PyCore keeps tuples), the
  * arrival reference, the frame's flags and echo.  drivers/daq_core.py PyCore._on_data is the
  * same, line for line. */
-static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
-    if (!PyBytes_Check(raw_obj) || PyBytes_GET_SIZE(raw_obj) < DATA_MIN) {
-        PyErr_SetString(PyExc_TypeError, "_on_data needs a raw DATA frame (bytes)");
-        return NULL;
-    }
+static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
     PyObject *me = (PyObject *)self;
-    const uint8_t *p = (const uint8_t *)PyBytes_AS_STRING(raw_obj);
-    Py_ssize_t size = PyBytes_GET_SIZE(raw_obj);
     long long seq = daq_get_u16(p + 2), idx = daq_get_u32(p + 4), n = daq_get_u16(p + 8);
     long flags = daq_get_u16(p + 10);
     long long ch = p[12], tag = daq_get_u32(p + 14), applied = daq_get_u32(p + 18);
@@ -340,33 +363,15 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
         result = Py_NewRef(Py_None);
         goto done;
     }
-    PyObject *codes = PyTuple_New((Py_ssize_t)k);
-    if (codes == NULL) goto done;
     long long sat = 0;
-    for (long long i = 0; i < k; i++) {
-        int16_t c = daq_get_i16(p + 24 + 2 * i);
-        if (i % ch == 0 && (c == DAQ_CODE_MAX || c == DAQ_CODE_MIN)) sat++;
-        PyObject *v = PyLong_FromLong(c);
-        if (v == NULL) {
-            Py_DECREF(codes);
-            goto done;
-        }
-        PyTuple_SET_ITEM(codes, i, v);
+    for (long long i = 0; i < n; i++) { /* channel 0 at the rails */
+        int16_t c = daq_get_i16(p + 24 + 2 * i * ch);
+        if (c == DAQ_CODE_MAX || c == DAQ_CODE_MIN) sat++;
     }
-    PyObject *c0;
-    if (ch > 1) {
-        c0 = PyTuple_New((Py_ssize_t)n);
-        if (c0 == NULL) {
-            Py_DECREF(codes);
-            goto done;
-        }
-        for (long long i = 0; i < n; i++) {
-            PyObject *v = PyTuple_GET_ITEM(codes, i * ch);
-            PyTuple_SET_ITEM(c0, i, Py_NewRef(v));
-        }
-    } else {
-        c0 = Py_NewRef(codes);
-    }
+    /* the codes as the frame holds them: one bytes object, no object per sample */
+    PyObject *codes = PyBytes_FromStringAndSize((const char *)p + 24, (Py_ssize_t)(2 * k));
+    if (codes == NULL) goto done;
+    PyObject *c0 = Py_NewRef(Py_None);
     PyObject *block = Py_BuildValue("(LLLNN)", first, n, ch, codes, c0);
     if (block == NULL) goto done;
     int app = self->in_frames != NULL && PyList_Check(self->in_frames) ? PyList_Append(self->in_frames, block) : -1;
@@ -429,6 +434,14 @@ done:
 /* _take(data): a read that is exactly one whole, valid DATA frame (COBS, length, version, CRC)
  * while the decoder holds no partial frame is counted as the decoder's and handed to _on_data;
  * True.  Anything else is left to the decoder (False): its counters judge it. */
+static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
+    if (!PyBytes_Check(raw_obj) || PyBytes_GET_SIZE(raw_obj) < DATA_MIN) {
+        PyErr_SetString(PyExc_TypeError, "_on_data needs a raw DATA frame (bytes)");
+        return NULL;
+    }
+    return on_data(self, (const uint8_t *)PyBytes_AS_STRING(raw_obj), PyBytes_GET_SIZE(raw_obj));
+}
+
 static PyObject *Core_take(Core *self, PyObject *data) {
     if (!PyBytes_Check(data)) Py_RETURN_FALSE;
     Py_ssize_t n = PyBytes_GET_SIZE(data);
@@ -454,10 +467,7 @@ static PyObject *Core_take(Core *self, PyObject *data) {
     }
     st = PyObject_GetAttr(dec, s_stats);
     if (st == NULL || add_count(st, s_frames, 1) < 0) goto done;
-    PyObject *raw_obj = PyBytes_FromStringAndSize((const char *)raw, len);
-    if (raw_obj == NULL) goto done;
-    PyObject *r = Core_on_data(self, raw_obj);
-    Py_DECREF(raw_obj);
+    PyObject *r = on_data(self, raw, len);
     if (r == NULL) goto done;
     Py_DECREF(r);
     result = Py_NewRef(Py_True);
@@ -514,8 +524,8 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     self->rx_seq = Py_NewRef(Py_None);
     self->expect_idx = Py_NewRef(Py_None);
     self->t_ref = Py_NewRef(Py_None);
-    self->c0 = PyTuple_New(0);
-    self->codes = PyTuple_New(0);
+    self->c0 = Py_NewRef(Py_None);
+    self->codes = PyBytes_FromStringAndSize(NULL, 0);
     if (self->c0 == NULL || self->codes == NULL) {
         Py_DECREF(self);
         return NULL;
@@ -572,6 +582,8 @@ static PyMethodDef Core_methods[] = {
      "Advance to the next sample (a refill when the frames are used up); the loop's tick."},
     {"_next_frame", (PyCFunction)Core_next_frame, METH_NOARGS,
      "The next frame of the last refill, or a refill."},
+    {"monitor_V", (PyCFunction)Core_monitor_V, METH_NOARGS,
+     "The monitor channel (1) of the current sample, volts at the ADC (nan without one)."},
     {"lateness_s", (PyCFunction)Core_lateness_s, METH_NOARGS,
      "How late the current sample is handled, s (0 when early)."},
     {"backlog_s", (PyCFunction)Core_backlog_s, METH_NOARGS,
@@ -762,7 +774,7 @@ static PyModuleDef module = {
 
 PyMODINIT_FUNC PyInit__daqcore(void) {
     struct { PyObject **slot; const char *name; } names[] = {
-        {&s_refill, "_refill"}, {&s_decoder, "decoder"}, {&s_buf, "_buf"},
+        {&s_refill, "_refill"}, {&s_scale, "_scale"}, {&s_decoder, "decoder"}, {&s_buf, "_buf"},
         {&s_discarding, "_discarding"}, {&s_frames, "frames"},
         {&s_stats, "stats"}, {&s_echoes, "_echoes"}, {&s_seq_gaps, "seq_gaps"},
         {&s_lost_samples, "lost_samples"}, {&s_lost_spans, "lost_spans"},

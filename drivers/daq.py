@@ -191,8 +191,9 @@ class _SerialDaqLink:
     def _reset_stream(self) -> None:
         self._expect_idx: int | None = None
         self._rx_seq: int | None = None
-        # DATA frames received and not handed to the loop yet: (first, n, channels, codes,
-        # channel-0 codes), the codes as the frame's one unpack gave them (no per-sample object)
+        # DATA frames received and not handed to the loop yet: (first, n, channels, codes, c0),
+        # the codes kept as the core keeps them (C: the frame's int16 payload as bytes, c0 None;
+        # Python: the frame's one unpack, and channel 0 of it); only the core reads them
         self._in_frames: list[_Block] = []
         self._frames: list[_Block] = []  # the frames of the last refill; _fi: the current one
         self._fi = 0
@@ -666,14 +667,6 @@ class _SerialDaqLink:
     def identified(self) -> bool:
         """The device's ID frame was read: DAC range, codes and limits are the device's."""
         return self.info is not None
-
-    def monitor_V(self) -> float:
-        """The monitor channel (1) of the current sample, volts at the ADC."""
-        ch = self._ch
-        if ch < 2 or len(self._scale) < 2 or not self._codes:
-            return math.nan
-        lo1, lsb1 = self._scale[1]
-        return lo1 + (self._codes[self._j * ch + 1] + 32768) * lsb1
 
     def _refill(self) -> None:
         if self._fatal is not None:

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib.machinery
 import importlib.util
+import math
 import os
 import sys
 from typing import Any
@@ -61,6 +62,7 @@ class PyCore:
     _k_off: int | None
     _lo0: float
     _lsb0: float
+    _scale: list[tuple[float, float]]
     _ref: float
     _blate: float
     _t_read: float
@@ -126,6 +128,14 @@ class PyCore:
     def read_vout(self) -> float:
         """The current sample's channel 0 (the MS3110's Vout), volts at the ADC."""
         return self.vout
+
+    def monitor_V(self) -> float:
+        """The monitor channel (1) of the current sample, volts at the ADC (nan without one)."""
+        ch = self._ch
+        if ch < 2 or len(self._scale) < 2 or not self._codes:
+            return math.nan
+        lo1, lsb1 = self._scale[1]
+        return lo1 + (self._codes[self._j * ch + 1] + 32768) * lsb1
 
     # ------------------------------------------------------------------ outputs
     def queue_output(self, code: int) -> None:

@@ -198,6 +198,17 @@ def test_either_amplifier_write_drives_either_core_alike(daq_cls, amp_cls):
     assert got[amp_cls][1] > 0 and got[amp_cls][2] > 0
 
 
+def _frames(frames: list) -> list:
+    """The queued frames as (first, n, channels, codes): each core keeps the codes its own way
+    (C: the frame's int16 payload as bytes; Python: a tuple of ints)."""
+    out = []
+    for first, n, ch, codes, _ in frames:
+        if isinstance(codes, bytes):
+            codes = struct.unpack(f"<{len(codes) // 2}h", codes)
+        out.append((first, n, ch, tuple(codes)))
+    return out
+
+
 def _streaming(cls: type):
     fw = FakeFirmware(delay=2, block=4)
     d = cls(params(block_samples=4), hv_max_V=200.0, gain_V_per_V=20.0, adc_range_V=(0.0, 5.0),
@@ -262,6 +273,6 @@ def test_any_bytes_from_the_link_fare_alike_on_both_cores(chunks):
                 seen.append("ok")
             except DriverError as exc:
                 seen.append(str(exc))
-        result.append((seen, d._in_frames, d.stats.as_dict(), vars(d.decoder.stats).copy(),
+        result.append((seen, _frames(d._in_frames), d.stats.as_dict(), vars(d.decoder.stats).copy(),
                        d._rx_seq, d._expect_idx, d._t_ref, d.device_flags, d.armed))
     assert result[0] == result[1]
