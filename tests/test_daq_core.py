@@ -37,6 +37,15 @@ def test_the_c_core_is_built_and_in_use():
     assert not issubclass(hvamp.PyAnalogHVAmp, daq_core.CAmpCore)
 
 
+def _connected(cls: type, block: int, delay: int = 0, **kw) -> tuple:
+    """A driver of class ``cls`` connected to an in-process firmware; (driver, firmware)."""
+    fw = FakeFirmware(delay=delay, block=block)
+    d = cls(params(block_samples=block, **kw), hv_max_V=200.0, gain_V_per_V=20.0,
+            adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now, sleep=fw.clock.sleep)
+    d.connect()
+    return d, fw
+
+
 def _vout_code(j: int) -> int:
     r = (j * 2654435761) & 0xFFFF
     if r % 97 == 0:
@@ -128,11 +137,7 @@ def test_the_c_core_does_what_the_python_core_does(block, seed):
 
 @pytest.mark.parametrize("core", sorted(CORES))
 def test_a_bad_code_is_refused_and_the_queue_is_unchanged(core):
-    fw = FakeFirmware(delay=0, block=2)
-    d = CORES[core](params(block_samples=2), hv_max_V=200.0, gain_V_per_V=20.0,
-                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
-                    sleep=fw.clock.sleep)
-    d.connect()
+    d, fw = _connected(CORES[core], 2)
     d.next_sample()
     d.flush()
     n0 = len(fw.host_frames)
@@ -148,11 +153,7 @@ def test_a_bad_code_is_refused_and_the_queue_is_unchanged(core):
 
 @pytest.mark.parametrize("core", sorted(CORES))
 def test_a_state_change_and_a_sequence_gap_in_one_frame_count_the_gap_once(core):
-    fw = FakeFirmware(delay=0, block=2)
-    d = CORES[core](params(block_samples=2), hv_max_V=200.0, gain_V_per_V=20.0,
-                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
-                    sleep=fw.clock.sleep)
-    d.connect()
+    d, fw = _connected(CORES[core], 2)
     clock = daq.DeviceClock(d)
     amp = AMPS[CORES[core]](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
     clock.wait()
@@ -177,11 +178,7 @@ def test_either_amplifier_write_drives_either_core_alike(daq_cls, amp_cls):
     gives the same codes (the path a DacLink other than SerialDaq takes)."""
     got = {}
     for a in (hvamp.AnalogHVAmp, amp_cls):
-        fw = FakeFirmware(delay=0, block=3)
-        d = daq_cls(params(block_samples=3), hv_max_V=200.0, gain_V_per_V=20.0,
-                    adc_range_V=(0.0, 5.0), serial_factory=fw, now=fw.clock.now,
-                    sleep=fw.clock.sleep)
-        d.connect()
+        d, fw = _connected(daq_cls, 3)
         clock = daq.DeviceClock(d)
         amp = a(d, gain_V_per_V=20.0, max_voltage_V=150.0, slew_V_per_s=4e5)
         clock.wait()
@@ -210,10 +207,7 @@ def _frames(frames: list) -> list:
 
 
 def _streaming(cls: type):
-    fw = FakeFirmware(delay=2, block=4)
-    d = cls(params(block_samples=4), hv_max_V=200.0, gain_V_per_V=20.0, adc_range_V=(0.0, 5.0),
-            serial_factory=fw, now=fw.clock.now, sleep=fw.clock.sleep)
-    d.connect()
+    d, _ = _connected(cls, 4, delay=2)
     daq.DeviceClock(d).wait()
     return d
 
