@@ -29,6 +29,10 @@ clock reports ``lockstep`` and only the backlog.)  A disconnect (``SerialExcepti
 following ``wait`` calls reconnect with exponential backoff, re-identify, re-configure, re-send
 the limits, restart the stream and re-measure the delay (a different delay is fatal: the design
 no longer matches).  Everything runs in the caller's thread: no reader thread.
+
+What runs per sample and per frame (``next_sample``, ``lateness_s``, ``queue_output``, a DATA
+frame's bookkeeping, the OUTPUT frame's bytes) is the core's, drivers/daq_core.py: C where the
+extension is built (``SerialDaq``), the same in Python (``PySerialDaq``, the reference).
 """
 
 from __future__ import annotations
@@ -68,7 +72,8 @@ _T_DATA, _T_ACK, _T_STATUS, _T_ID, _T_HB = (int(T.DATA), int(T.ACK), int(T.STATU
                                             int(T.HEARTBEAT))
 
 
-_Block = tuple[int, int, int, tuple[int, ...], tuple[int, ...]]
+_Block = tuple[int, int, int, Any, Any]
+"""A received DATA frame: first index, samples, channels, and its codes as the core keeps them."""
 _DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
 
 
@@ -330,13 +335,13 @@ class _SerialDaqLink:
             self.decoder.stats.malformed += 1
             return
         for raw in self.decoder.feed_raw(data):
-                try:
-                    if raw[1] == _T_DATA and len(raw) >= _DATA_MIN:
-                        self._on_data(raw)
-                    else:
-                        self._dispatch(dp.frame_of(raw))
-                except dp.ProtocolError:
-                    self.decoder.stats.malformed += 1
+            try:
+                if raw[1] == _T_DATA and len(raw) >= _DATA_MIN:
+                    self._on_data(raw)
+                else:
+                    self._dispatch(dp.frame_of(raw))
+            except dp.ProtocolError:
+                self.decoder.stats.malformed += 1
 
     def _device_state(self, seq: int, flags: int) -> None:
         """What every device frame says: its sequence number and the device flags."""
