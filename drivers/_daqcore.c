@@ -34,7 +34,7 @@ typedef struct {
     /* the current frame and sample (drivers/daq.py _reset_stream) */
     long long j, fn, f0, fi, ch, cur_id, last, q_first, q_n;
     double vout, lo0, lsb0, ref, period_s, blate, t_read;
-    PyObject *c0, *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
+    PyObject *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
     PyObject *rx_seq, *expect_idx, *t_ref; /* None or a number, as in Python */
     long long device_flags, delay_samples;
     char armed, arm_confirmed, measuring, skip_backlog, progress_pending, connected; /* bools */
@@ -113,7 +113,7 @@ static int next_frame(Core *self) {
     }
     PyObject *b = PyList_GET_ITEM(self->frames, fi);
     if (!PyTuple_CheckExact(b) || PyTuple_GET_SIZE(b) != 5) {
-        PyErr_SetString(PyExc_RuntimeError, "DAQ core: a frame is not (first, n, ch, codes, c0)");
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: a frame is not (first, n, ch, codes, _)");
         return -1;
     }
     Py_INCREF(b); /* held while its ints are read: nothing may pull it from under us */
@@ -128,15 +128,9 @@ static int next_frame(Core *self) {
     self->fn = fn;
     self->ch = ch;
     Py_XSETREF(self->codes, Py_NewRef(PyTuple_GET_ITEM(b, 3)));
-    Py_XSETREF(self->c0, Py_NewRef(PyTuple_GET_ITEM(b, 4)));
     Py_DECREF(b);
     self->blate = (double)(self->last - f0 - fn + 1) * self->period_s;
     return 0;
-}
-
-static PyObject *Core_next_frame(Core *self, PyObject *Py_UNUSED(ignored)) {
-    if (next_frame(self) < 0) return NULL;
-    Py_RETURN_NONE;
 }
 
 static PyObject *Core_next_sample(Core *self, PyObject *Py_UNUSED(ignored)) {
@@ -371,8 +365,7 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
     /* the codes as the frame holds them: one bytes object, no object per sample */
     PyObject *codes = PyBytes_FromStringAndSize((const char *)p + 24, (Py_ssize_t)(2 * k));
     if (codes == NULL) goto done;
-    PyObject *c0 = Py_NewRef(Py_None);
-    PyObject *block = Py_BuildValue("(LLLNN)", first, n, ch, codes, c0);
+    PyObject *block = Py_BuildValue("(LLLNO)", first, n, ch, codes, Py_None);
     if (block == NULL) goto done;
     int app = self->in_frames != NULL && PyList_Check(self->in_frames) ? PyList_Append(self->in_frames, block) : -1;
     Py_DECREF(block);
@@ -480,7 +473,6 @@ done:
 
 /* ------------------------------------------------------------------ the type */
 static int Core_traverse(Core *self, visitproc visit, void *arg) {
-    Py_VISIT(self->c0);
     Py_VISIT(self->codes);
     Py_VISIT(self->frames);
     Py_VISIT(self->k_off);
@@ -495,7 +487,6 @@ static int Core_traverse(Core *self, visitproc visit, void *arg) {
 }
 
 static int Core_clear(Core *self) {
-    Py_CLEAR(self->c0);
     Py_CLEAR(self->codes);
     Py_CLEAR(self->frames);
     Py_CLEAR(self->k_off);
@@ -524,9 +515,8 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     self->rx_seq = Py_NewRef(Py_None);
     self->expect_idx = Py_NewRef(Py_None);
     self->t_ref = Py_NewRef(Py_None);
-    self->c0 = Py_NewRef(Py_None);
     self->codes = PyBytes_FromStringAndSize(NULL, 0);
-    if (self->c0 == NULL || self->codes == NULL) {
+    if (self->codes == NULL) {
         Py_DECREF(self);
         return NULL;
     }
@@ -554,7 +544,6 @@ static PyMemberDef Core_members[] = {
     M("period_s", T_DOUBLE, period_s),
     M("_blate", T_DOUBLE, blate),
     M("_t_read", T_DOUBLE, t_read),
-    M("_c0", T_OBJECT_EX, c0),
     M("_codes", T_OBJECT_EX, codes),
     M("_frames", T_OBJECT_EX, frames),
     M("_k_off", T_OBJECT_EX, k_off),
@@ -580,8 +569,6 @@ static PyMemberDef Core_members[] = {
 static PyMethodDef Core_methods[] = {
     {"next_sample", (PyCFunction)Core_next_sample, METH_NOARGS,
      "Advance to the next sample (a refill when the frames are used up); the loop's tick."},
-    {"_next_frame", (PyCFunction)Core_next_frame, METH_NOARGS,
-     "The next frame of the last refill, or a refill."},
     {"monitor_V", (PyCFunction)Core_monitor_V, METH_NOARGS,
      "The monitor channel (1) of the current sample, volts at the ADC (nan without one)."},
     {"lateness_s", (PyCFunction)Core_lateness_s, METH_NOARGS,

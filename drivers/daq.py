@@ -198,7 +198,8 @@ class _SerialDaqLink:
         self._rx_seq: int | None = None
         # DATA frames received and not handed to the loop yet: (first, n, channels, codes, c0),
         # the codes kept as the core keeps them (C: the frame's int16 payload as bytes, c0 None;
-        # Python: the frame's one unpack, and channel 0 of it); only the core reads them
+        # Python: the frame's one unpack, and channel 0 of it); only the core reads them (_c0:
+        # the Python core's alone)
         self._in_frames: list[_Block] = []
         self._frames: list[_Block] = []  # the frames of the last refill; _fi: the current one
         self._fi = 0
