@@ -141,3 +141,24 @@ def test_make_target_passes_arguments():
     assert snapshot() == before
     assert p.returncode == 0, p.stderr
     assert "dry run complete" in p.stdout
+
+
+def test_the_staged_copy_builds_the_package(tmp_path):
+    """The copy the installer builds from (its dry run's mkdir and cp into the stage, replayed
+    here into tmp_path) holds all the build needs: the configurations installed as package
+    data, and the DAQ driver's C core with the firmware codec it is built from."""
+    p = dry_run()
+    assert p.returncode == 0, p.stderr
+    staged = [c for c in commands(p) if c.startswith(("mkdir ", "cp -r ")) and "/src" in c]
+    stage = next(c.split()[-1] for c in staged if c.startswith("mkdir "))
+    assert stage.endswith("/src") and len(staged) >= 2
+    for c in staged:
+        subprocess.run(c.replace(stage, str(tmp_path / "src")).split(), check=True)
+    build = subprocess.run([sys.executable, "-c", "from setuptools import setup; setup()", "-q",
+                            "build", "--build-base", str(tmp_path / "build")],
+                           cwd=tmp_path / "src", capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stderr
+    lib = next((tmp_path / "build").glob("lib*"))
+    assert (lib / "gripperd" / "configs" / "rig.toml").is_file()
+    if shutil.which("cc") or shutil.which("gcc"):
+        assert list((lib / "gripperd" / "drivers").glob("_daqcore*.so"))
