@@ -18,10 +18,13 @@ the same run: the ratio is the figure that carries across machines.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import gc
 import importlib.util
 import math
+import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -52,6 +55,21 @@ BASELINE_REV = "bb8c955"
 the 'before' of the data-path figures."""
 US = 1e6
 STREAM_FLAGS = int(Flag.ARMED | Flag.STREAMING | Flag.LIMITS_SET | Flag.ECHO_VALID)
+
+
+_SCRATCH: Path | None = None
+
+
+def scratch(prefix: str) -> Path:
+    """A fresh directory for a bench run's files (configurations, sockets, logs, the baseline
+    driver), under one per process that is removed when the process exits
+    (``GRIPPERD_BENCH_KEEP=1`` keeps it, to read a failed run's logs)."""
+    global _SCRATCH
+    if _SCRATCH is None:
+        _SCRATCH = Path(tempfile.mkdtemp(prefix="gripperd-bench-"))
+        if not os.environ.get("GRIPPERD_BENCH_KEEP"):
+            atexit.register(shutil.rmtree, _SCRATCH, ignore_errors=True)
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=_SCRATCH))
 
 
 # ----------------------------------------------------------------------------- the scripted link
@@ -145,7 +163,7 @@ class ScriptedLink:
 # ----------------------------------------------------------------------------- rigs
 def rig_config(block: int, port: str = "scripted") -> Config:
     """config/rig.toml with ``block``-sample DATA frames on ``port``."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-bench-"))
+    tmp = scratch("bench-")
     path = tmp / f"rig-{block}.toml"
     path.write_text(f'extends = "{RIG}"\n[hardware.daq]\nport = "{port}"\n'
                     f"block_samples = {block}\n[hardware.interferometer]\n"
@@ -364,7 +382,7 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None,
 def baseline_daq(rev: str = BASELINE_REV) -> Any | None:
     """drivers/daq.py (with its protocol and codec) as of ``rev``, imported as a separate
     package; None when git or the revision is not available."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-baseline-"))
+    tmp = scratch("baseline-")
     pkg = tmp / "baseline_drivers"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
@@ -401,7 +419,7 @@ def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
 @contextlib.contextmanager
 def emulator(block: int):
     """`gripperd emulate --lockstep` in its own process; yields the rig config pointing at it."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-emu-"))
+    tmp = scratch("emu-")
     link = tmp / "daq"
     proc = subprocess.Popen([sys.executable, "-m", "gripperd.cli", "emulate", "--config",
                              str(RIG), "--link", str(link), "--lockstep"], cwd=ROOT,

@@ -37,7 +37,6 @@ import platform
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -259,7 +258,7 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
                  loaded: bool = False) -> dict:
     """One daemon run: grip, then ``quiet_s`` of telemetry (d), ``round_trips`` status requests
     (e), telemetry until ``total_s`` (f), memory (g); under the bench's load when ``loaded``."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-bench-"))
+    tmp = devclock.scratch("bench-")
     cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
     cfg = tmp / "bench.toml"
     with contextlib.ExitStack() as stack:
@@ -359,7 +358,7 @@ def start_bare_loop(seconds: float, spin_margin_s: float | None = None,
                     quiet: bool = False) -> subprocess.Popen:
     """`gripperd latency-test --json` on LOOP_CPU with the daemon's hardening (the bare paced
     loop) for ``seconds``; its JSON on stdout unless ``quiet``."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-lat-"))
+    tmp = devclock.scratch("lat-")
     cfg = tmp / "lat.toml"
     text = f'extends = "{SIM}"\n[rt]\ncpu = {LOOP_CPU}\n'
     if spin_margin_s is not None:
@@ -379,7 +378,7 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     ``beside_loop``: the bare paced 20 kHz loop (`gripperd latency-test`) holds LOOP_CPU as the
     daemon's loop does, and the server runs on another CPU: what the machine leaves the
     clients when one CPU is a 20 kHz loop."""
-    tmp = Path(tempfile.mkdtemp(prefix="gripperd-echo-"))
+    tmp = devclock.scratch("echo-")
     cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
     bare = None
     echo_cpu = LOOP_CPU

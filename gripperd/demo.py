@@ -11,6 +11,7 @@ stopped before it returns, whatever happens.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -73,6 +74,7 @@ def main() -> int:
             except subprocess.TimeoutExpired:
                 daemon.kill()
                 daemon.wait()
+        shutil.rmtree(run_dir, ignore_errors=True)  # its config and sockets; the log is in out/
 
 
 def _plot(samples: Samples, png: Path) -> dict:
