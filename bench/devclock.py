@@ -326,13 +326,6 @@ def per_block(ns: np.ndarray, block: int, phase: int) -> np.ndarray:
     return ns[:m * block].reshape(m, block).sum(axis=1) / block
 
 
-def plain_mean_s(engine: Any, n: int) -> float:
-    with frozen_gc():
-        t0 = time.perf_counter()
-        engine.run(n)
-        return (time.perf_counter() - t0) / n
-
-
 def bench_null(cfg: Config, n: int, blocks: tuple[int, ...] = (1, 4, 20)) -> dict[str, Any]:
     """The simulated-rig path without plant, with the bench design, instrumented the same way;
     ``block``: its ticks summed over blocks of each size as the bench path's are (the same
@@ -342,9 +335,7 @@ def bench_null(cfg: Config, n: int, blocks: tuple[int, ...] = (1, 4, 20)) -> dic
     eng.rig = null_rig(b.rig.readout.read_vout())
     run_stamped(eng, n // 10)
     ns = run_stamped(eng, n)
-    out = {"tick": figures(ns), "plain_mean_s": plain_mean_s(eng, n),
-           "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks}}
-    out["instrumentation_s"] = out["tick"]["mean_s"] - out["plain_mean_s"]
+    out = {"tick": figures(ns), "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks}}
     assert eng.sup.state == State.GRIP
     return out
 
@@ -370,12 +361,11 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None,
     run_stamped(eng, n // 10)  # warm; the ARM acknowledged
     phase = (block - daq._j - 1) % block if hasattr(daq, "_j") else (block - daq._i - 1) % block
     ns = run_stamped(eng, n)
-    plain = plain_mean_s(eng, n)
     st = daq.stats
     assert eng.sup.state == State.GRIP, (State(eng.sup.state).name, eng.sup.fault.name)
     assert eng.driver_errors == 0 and st.lost_samples == 0
     return {"block": block, "tick": figures(ns), "block_tick": figures(per_block(ns, block, phase)),
-            "plain_mean_s": plain, "output_frames": st.output_frames, "late_ticks": eng.late_ticks,
+            "output_frames": st.output_frames, "late_ticks": eng.late_ticks,
             "armed": daq.armed, "crc_errors": st.crc_errors}
 
 

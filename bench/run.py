@@ -478,7 +478,6 @@ def short_key_figures(r: dict) -> dict[str, float]:
                 out[f"h_{blk}_block_{q}"] = s["block_tick"][q]
                 out[f"h_{blk}_ratio_{q}"] = s["block_tick"][q] / null[q]
                 out[f"h_{blk}_tickratio_{q}"] = s["tick"][q] / null[q]
-            out[f"h_{blk}_mean_ratio"] = s["plain_mean_s"] / h["null"]["plain_mean_s"]
             nb = h["null"].get("block", {}).get(blk)
             if nb is not None:  # the null rig's ticks summed over the same blocks
                 for q in ("p50_s", "p99_s"):
@@ -489,12 +488,9 @@ def short_key_figures(r: dict) -> dict[str, float]:
             for q in ("p50_s", "p99_s"):
                 out[f"h_{blk}_py_block_{q}"] = s["block_tick"][q]
                 out[f"h_{blk}_py_sameratio_{q}"] = s["block_tick"][q] / nb[q]
-            out[f"h_{blk}_py_mean_s"] = s["plain_mean_s"]
         for blk, s in h.get("baseline", {}).items():
             out[f"h_{blk}_before_block_p50_s"] = s["block_tick"]["p50_s"]
             out[f"h_{blk}_before_block_p99_s"] = s["block_tick"]["p99_s"]
-            out[f"h_{blk}_before_mean_s"] = s["plain_mean_s"]
-            out[f"h_{blk}_after_mean_s"] = h["scripted"][blk]["plain_mean_s"]
     return out
 
 
@@ -625,9 +621,7 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
         f"plant, same design, same instrumentation): p50 {fmt_us(nt['p50_s'])}, p99 "
         f"{fmt_us(nt['p99_s'])} (median over repeats: {sp(sprd, 'h_null_p50_s')} / "
         f"{sp(sprd, 'h_null_p99_s')} µs). Both sides carry the same instrumentation (a time "
-        "stamp at each `wait`). Means (a plain run without stamps) are given where they add "
-        "something; a plain run is a single figure with its own spread, the percentiles are "
-        "what to compare.",
+        "stamp at each `wait`).",
         "",
         "Scripted link (in-process, pre-encoded DATA frames, OUTPUT frames swallowed): the "
         "driver's own cost.",
