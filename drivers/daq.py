@@ -74,7 +74,7 @@ _T_DATA, _T_ACK, _T_STATUS, _T_ID, _T_HB = (int(T.DATA), int(T.ACK), int(T.STATU
 
 _Block = tuple[int, int, int, Any, Any]
 """A received DATA frame: first index, samples, channels, and its codes as the core keeps them."""
-_DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
+_DATA_MIN = dp.DATA_RAW_MIN
 
 
 def _unwrap(idx32: int, ref: int) -> int:

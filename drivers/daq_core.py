@@ -43,7 +43,7 @@ _LATE, _CLAMPED, _OVERRUN = int(Flag.OUTPUT_LATE), int(Flag.OUTPUT_CLAMPED), int
 _ECHO = int(Flag.ECHO_VALID)
 _T_DATA = int(dp.FrameType.DATA)
 _unpack_data_full = dp.DATA_FULL.unpack_from
-_DATA_MIN = dp.DATA_FULL.size + dp.CRC.size  # a raw DATA frame without samples
+_DATA_MIN = dp.DATA_RAW_MIN
 _CODES, _CODES_AT = dp.CODES, dp.DATA_CODES_AT
 _pack_code, _OUT_AT, _output_frame_into = dp.PACK_CODE, dp.OUTPUT_CODES_AT, dp.output_frame_into
 

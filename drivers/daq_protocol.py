@@ -217,6 +217,8 @@ DATA_FULL = struct.Struct("<BBHIHHBBIIh")
 """Header and DATA head of a raw DATA frame: ver, type, seq, idx, n, flags, channels, -,
 out_tag, out_applied_idx, out_code (24 bytes; the codes follow, then the CRC)."""
 DATA_CODES_AT = DATA_FULL.size
+DATA_RAW_MIN = DATA_FULL.size + CRC.size
+"""The length of a raw DATA frame (header | head | crc) without samples."""
 CODES = [struct.Struct(f"<{k}h").unpack_from for k in range(MAX_PAYLOAD // 2 + 1)]
 """``CODES[k](raw, offset)``: k little-endian int16 codes, precompiled for every k a frame can
 hold."""
