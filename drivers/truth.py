@@ -45,8 +45,9 @@ generators, so the per-tick path stays scalar floats.
 
 from __future__ import annotations
 
+import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Generator, Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -218,12 +219,23 @@ class FlickerNoise:
                       for a, b in zip(self.a, self.b, strict=True)]
 
     def block(self, n: int) -> np.ndarray:
+        """The next ``n`` samples."""
+        pieces = self.pieces(n)
+        while True:
+            try:
+                next(pieces)
+            except StopIteration as done:
+                return done.value
+
+    def pieces(self, n: int) -> Generator[None, None, np.ndarray]:
+        """The next ``n`` samples, one process per step (``yield from`` returns them)."""
         out = np.zeros(n)
         for i, (a, b) in enumerate(zip(self.a, self.b, strict=True)):
             y, zf = scipy.signal.lfilter([b], [1.0, -a], self.rng.standard_normal(n),
                                          zi=[a * self.state[i]])
             self.state[i] = float(y[-1])
             out += y
+            yield
         return out
 
 
@@ -438,6 +450,11 @@ class TruthRig(SimulatedBench):
              for h, a in enumerate(amps) if a > 0.0 and noisy]
             for s, amps in enumerate((tp.measurement_mains_V, tp.input_mains_V)))
         self._bufs = ([0.0] * NOISE_BLOCK, [0.0] * NOISE_BLOCK, [0.0] * NOISE_BLOCK)
+        self._ready: list[list[float] | None] = []
+        self._noise_ready = False
+        self._pieces = self._noise_blocks()
+        while not self._noise_ready:  # block 0 now: the first tick only swaps it in
+            self._noise_piece()
 
         # --- readout: Vout = offset + k_cal y_f / (S_n (1 + e)) + drift, in ADC codes + 1/2 --
         self.true_sensitivity_N_per_V = s_n * (1.0 + tp.sensitivity_error)
@@ -589,22 +606,51 @@ class TruthRig(SimulatedBench):
         self.ball_present = False
 
     # --- internals ----------------------------------------------------------------------------
+    def _noise_blocks(self) -> Iterator[bool]:
+        """The noise blocks in turn (block b: ticks b NOISE_BLOCK on), each computed in pieces
+        (a draw, one flicker process, one mains harmonic, a conversion: ~12 us at most): each
+        ``next`` does one piece and gives False; a complete block is left in ``_ready`` and
+        gives True, and the next ``next`` starts the following block."""
+        n = NOISE_BLOCK
+        for b in itertools.count():
+            ready: list[list[float] | None] = []
+            for i, (gen, std) in enumerate(zip(self._gens, self._stds, strict=True)):
+                if i == 2:
+                    ready.append((std * gen.standard_normal(n)).tolist() if std > 0.0 else None)
+                    yield False
+                    continue
+                x = std * gen.standard_normal(n) if std > 0.0 else np.zeros(n)
+                yield False
+                flick = self._flicker[i]
+                extra = (yield from flick.pieces(n)) if flick is not None else 0.0
+                if self._mains[i]:
+                    t = b * n + np.arange(n)
+                    hum: float | np.ndarray = 0  # summed as sum() would: 0 + h1 + h2 + ...
+                    for a, w, ph in self._mains[i]:
+                        hum = hum + a * np.sin(w * t + ph)
+                        yield False
+                    extra = extra + hum
+                x = x + np.asarray(extra) * (self._per_code if i == 0 else 1.0)  # Vout in codes
+                ready.append(np.asarray(x, dtype=float).tolist())
+                yield False
+            self._ready = ready
+            yield True
+
+    def _noise_piece(self) -> None:
+        """One piece of the next noise block (the ticks of a block prepare the next one, so no
+        tick carries a whole block's ~0.4 ms of filtering)."""
+        if next(self._pieces):
+            self._noise_ready = True
+
     def _refill(self) -> None:
-        k0 = self._k
-        for i, (gen, std, buf) in enumerate(zip(self._gens, self._stds, self._bufs,
-                                                strict=True)):
-            if i == 2:
-                if std > 0.0:
-                    buf[:] = (std * gen.standard_normal(NOISE_BLOCK)).tolist()
-                continue
-            x = std * gen.standard_normal(NOISE_BLOCK) if std > 0.0 else np.zeros(NOISE_BLOCK)
-            flick = self._flicker[i]
-            extra = flick.block(NOISE_BLOCK) if flick is not None else 0.0
-            if self._mains[i]:
-                t = k0 + np.arange(NOISE_BLOCK)
-                extra = extra + sum(a * np.sin(w * t + ph) for a, w, ph in self._mains[i])
-            x = x + np.asarray(extra) * (self._per_code if i == 0 else 1.0)  # Vout in codes
-            buf[:] = np.asarray(x, dtype=float).tolist()
+        """At a block's first tick: the block prepared during the last one (what is left of it
+        done now) replaces the buffers in place (the step closure holds them)."""
+        while not self._noise_ready:
+            self._noise_piece()
+        for buf, new in zip(self._bufs, self._ready, strict=True):
+            if new is not None:
+                buf[:] = new
+        self._noise_ready = False
 
     def _interferometer_sample(self) -> float:
         if self._ifm_tick != self._k:
@@ -659,6 +705,7 @@ class TruthRig(SimulatedBench):
         amp, readout = self.amplifier, self.readout
         n_meas, n_in, _ = self._bufs
         refill, free_update, contact = self._refill, self._free_update, self._contact
+        noise_piece = self._noise_piece
         release = self._release
         ring = self._ring
         nd = len(ring)
@@ -680,6 +727,8 @@ class TruthRig(SimulatedBench):
             j = k & mask
             if not j:
                 refill()
+            elif not self._noise_ready:
+                noise_piece()
             if k:
                 level = amp._level
                 amp._held = level

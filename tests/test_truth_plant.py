@@ -185,6 +185,48 @@ def test_noise_has_flicker_and_mains(cfg):
     assert pw[np.argmin(abs(fw - 50))] < 0.1 * p[np.argmin(abs(f - 50))]
 
 
+def test_noise_blocks_are_prepared_a_piece_per_tick(cfg):
+    """Each noise block is computed during the block before it, at most one piece (a draw, a
+    flicker process, a mains harmonic, a conversion) per tick, and is ready when its first tick
+    comes; the noise is the same as when each block is computed at once."""
+    spread, whole = SimRig(cfg, seed=5), SimRig(cfg, seed=5)
+    pieces_per_tick = []
+    inner = spread._pieces
+
+    def counted():
+        for done in inner:
+            counted.n += 1
+            yield done
+
+    counted.n = 0
+    spread._pieces = counted()
+    for rig in (spread, whole):
+        rig.amplifier.enable()
+    out = {id(spread): [], id(whole): []}
+    blocks = 6
+    for k in range(blocks * 256 + 3):
+        before = counted.n
+        for rig in (spread, whole):
+            if rig is whole:  # the block after the one in use: all of it, right now
+                while not rig._noise_ready:
+                    rig._noise_piece()
+            rig.clock.wait()
+            out[id(rig)].append((rig.readout.read_vout(), rig.interferometer.read_displacement(),
+                                 rig._va))
+            rig.amplifier.write_voltage(min(70.0, 0.05 * k))
+        if k % 256 == 0:
+            # the first tick of a block only swaps in the block prepared during the last one
+            assert counted.n == before, f"tick {k}: the block was not ready"
+        pieces_per_tick.append(counted.n - before)
+    assert out[id(spread)] == out[id(whole)]
+    assert max(pieces_per_tick) == 1
+    # blocks 1..6 complete, 7 begun (ticks 1537, 1538); a block: per stream a draw, its flicker
+    # processes, its mains harmonics, a conversion; the interferometer's draw; the hand-over
+    per_block = 2 + sum(2 + len(spread._flicker[i].a) + len(spread._mains[i]) for i in (0, 1))
+    assert per_block > 20
+    assert sum(pieces_per_tick) == blocks * per_block + 2
+
+
 def test_flicker_psd_is_one_over_f():
     """1/f: its PSD equals the white one at the corner and falls as 1/f (within 30 %)."""
     std, fs = math.sqrt(6.33e-5), 20_000.0
