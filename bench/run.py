@@ -334,6 +334,7 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
                 "d_daq": stats_d.get("daq"), "d_seconds": quiet_s,
                 "d_steps": stats_d.get("housekeeping_steps"), "d_counters": stats_d["counters"],
                 "d_overrun": stats_d.get("housekeeping_overrun"),
+                "d_late_causes": stats_d.get("late_causes"),
                 "d_kernel": loadgen.delta(k0, k1), "hardening": status["hardening"],
                 "e_rtt_p50_s": float(np.percentile(rtt_a, 50)),
                 "e_rtt_p99_s": float(np.percentile(rtt_a, 99)),
@@ -606,6 +607,46 @@ def _steps_table(daemons: dict) -> list[str]:
     return L
 
 
+def _late_cell(late: int | None, ticks: int, causes: dict | None) -> str:
+    """"N of T (x %): work / sleep / spin"."""
+    if late is None or not causes:
+        return "-"
+    return (f"{late:,} of {ticks:,} ({100 * late / max(1, ticks):.3f} %): {causes['work']:,} / "
+            f"{causes['sleep']:,} / {causes['spin']:,}")
+
+
+def _causes_table(daemons: dict, floors: dict) -> list[str]:
+    """Where the host clock's late ticks came from, the daemon beside the bare loop."""
+    rows = []
+    for key, name in (("host_idle", "daemon, idle"), ("host_loaded", "daemon, loaded")):
+        d = daemons.get(key) or {}
+        c = d.get("d_late_causes")
+        if c:
+            rows.append((name, d["d_loop"]["late_ticks"], d["d_loop"]["ticks"], c,
+                         d["d_counters"].get("housekeeping_late_ticks", 0)))
+    for key, name in (("idle", "bare loop, idle"), ("loaded", "bare loop, loaded")):
+        f = floors.get(key) or {}
+        if f.get("late_causes"):
+            rows.append((name, f["late_ticks"], f["ticks"], f["late_causes"], None))
+    if not rows:
+        return []
+    L = ["", "Where the host clock's late ticks came from (`HostClock.late_causes`): *work*, "
+         "the wait began after the next deadline (the work since the last tick began ran long, "
+         "or was held; the simulated plant's catch-up after skipped deadlines is part of it); "
+         "*sleep*, the sleep returned after the next deadline (the kernel or the hypervisor "
+         "woke the thread late); *spin*, the thread was held while it spun. The work before a "
+         "work-late tick, p50 / p99 / max:", "",
+         "| run | late ticks | work (of them, made late by the housekeeping) | work before it "
+         "| sleep | spin |", "|---|---|---|---|---|---|"]
+    for name, late, ticks, c, hk in rows:
+        w = c["work_before"]
+        hk_s = f" ({hk:,})" if hk is not None else ""
+        L.append(f"| {name} | {late:,} of {ticks:,} ({100 * late / max(1, ticks):.3f} %) | "
+                 f"{c['work']:,}{hk_s} | {fmt_us(w.get('p50_s'))} / {fmt_us(w.get('p99_s'))} / "
+                 f"{fmt_us(w.get('max_s'))} | {c['sleep']:,} | {c['spin']:,} |")
+    return L
+
+
 def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
     """(h): the bench path's section."""
     nt = h0["null"]["tick"]
@@ -713,7 +754,7 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
     lat_p99 = float("nan") if lat_p99 is None else lat_p99  # no quantile pass yet
     fl = floors.get("loaded") or {}
     fl_lat = fl.get("lateness", {})
-    fl_missed = fl.get("late_tick_rate", float("nan"))
+    fl_late = fl.get("late_ticks", float("nan")) / max(1, fl.get("ticks", 0))
     rtt_fl = floors.get("rtt") or {}
     hk_late = host_load.get("d_counters", {}).get("housekeeping_late_ticks", 0)
     rtt_p99_all = max(host_load["e_rtt_p99_s"], daemons["device_loaded"].get("e_rtt_p99_s", 0))
@@ -744,8 +785,8 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
          sprd["c_ratio"]["median"] >= 5),
         ("Host clock under load: late ticks", f"{100 * late_rate:.3f} %, "
          f"{100 * hk_late / max(1, host_load['d_loop']['ticks']):.3f} % made late by the "
-         f"housekeeping (bare loop under the CPU hogs: {100 * fl_missed:.3f} % of its deadlines "
-         "missed)", "≤ 0.1 %", late_rate <= 1e-3),
+         f"housekeeping (bare loop under the CPU hogs, same definition: {100 * fl_late:.3f} % "
+         "late)", "≤ 0.1 %", late_rate <= 1e-3),
         ("Host clock under load: lateness p99", f"{fmt_us(lat_p99)} (bare loop, same load: "
          f"{fmt_us(fl_lat.get('p99_s'))})", "≤ 20 µs", lat_p99 <= 20e-6),
         ("Command round trip p99 under load (host; device)",
@@ -849,22 +890,25 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         elif d:
             L.append(f"| {name} | {d.get('error', 'failed')} | | | | | | |")
     L += _steps_table(daemons)
+    L += _causes_table(daemons, floors)
     L += ["", "The floor: the bare paced loop (`gripperd latency-test`: HostClock.wait alone, no "
           "tick, no sockets) with the daemon's hardening on the same CPU, idle at the configured "
           "spin margin and loaded at each of a range (the loop thread's CPU use against RT "
           "throttling's 95 %: below the margin it sleeps, within it it spins):", "",
-          "| run | missed deadlines | lateness p50 / p99 / p99.9 / max | loop thread CPU |",
-          "|---|---|---|---|"]
+          "| run | late ticks (> 1 period), by cause: work / sleep / spin | skipped deadlines | "
+          "lateness p50 / p99 / p99.9 / max | loop thread CPU |",
+          "|---|---|---|---|---|"]
     for key, f in floors.items():
         # the configured margin's row (also under its margin), and the round trips: elsewhere
         if key in ("loaded", "rtt", "rtt_beside_loop"):
             continue
         if "error" in f:
-            L.append(f"| {key} | {f['error']} | | |")
+            L.append(f"| {key} | {f['error']} | | | |")
             continue
         la = f["lateness"]
         cpu = f.get("kernel_counts", {}).get("cpu_pct", float("nan"))
         L.append(f"| {key.split(',')[0]} (spin margin {f['spin_margin_s'] * US:g} µs) | "
+                 f"{_late_cell(f.get('late_ticks'), f['ticks'], f.get('late_causes'))} | "
                  f"{f['missed']} of "
                  f"{f['deadlines']} ({100 * f['late_tick_rate']:.3f} %) | {fmt_us(la['p50_s'])} / "
                  f"{fmt_us(la['p99_s'])} / {fmt_us(la['p999_s'])} / {fmt_us(la['max_s'])} | "

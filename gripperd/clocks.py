@@ -14,6 +14,7 @@ import time
 from bisect import bisect_left
 from collections.abc import Callable
 from itertools import accumulate
+from typing import Any
 
 QUANTILES = (0.5, 0.99, 0.999)
 """The quantiles ``Histogram.refresh`` keeps (``cached_s``): what status and stats report."""
@@ -136,7 +137,15 @@ class Histogram:
 
 
 class HostClock:
-    """Paces ticks at ``period_s`` on the monotonic clock (HAL ``Clock``)."""
+    """Paces ticks at ``period_s`` on the monotonic clock (HAL ``Clock``).
+
+    A tick is *late* when it starts more than one period after its deadline (the next deadline
+    has passed).  Each late tick is put down to one of three causes, counted apart: ``late_work``
+    (``wait`` was entered after the next deadline: the work since the previous tick started, or
+    a stall in it, ran long; ``work_before_late`` holds how long that work took),
+    ``late_sleep`` (the sleep returned after the next deadline: the kernel or the hypervisor
+    woke the thread late) and ``late_spin`` (the thread was held while it spun).
+    """
 
     lockstep = False
 
@@ -156,10 +165,14 @@ class HostClock:
         self.missed = 0
         self._lateness_ns = 0
         self.lateness = Histogram(bin_ns=500, bins=4000)
+        self.late_work = self.late_sleep = self.late_spin = 0
+        self.work_before_late = Histogram(bin_ns=1000, bins=2000)
+        self._began_ns = 0  # when the last wait returned: the current tick's start
 
     def start(self) -> None:
         """Tick 0 is due one period from now."""
         self.t0_ns = self._now() + self.period_ns
+        self._began_ns = self.t0_ns - self.period_ns
         self.k = -1
 
     def wait(self) -> int:
@@ -174,14 +187,22 @@ class HostClock:
             self.missed += skip
             k += skip
             lateness = late  # measured from the first deadline that was due
+            self.late_work += 1
+            self.work_before_late.add(now - self._began_ns)
         else:
             remaining = -late
             if remaining > self.margin_ns:
                 self._sleep((remaining - self.margin_ns) * 1e-9)
-            now = self._now()
+            woke = now = self._now()
             while now < deadline:
                 now = self._now()
             lateness = now - deadline
+            if lateness > self.period_ns:  # held past the next deadline, in the sleep or the spin
+                if woke - deadline > self.period_ns:
+                    self.late_sleep += 1
+                else:
+                    self.late_spin += 1
+        self._began_ns = now
         self._lateness_ns = lateness
         self.lateness.add(lateness)
         steps = k - self.k
@@ -192,6 +213,19 @@ class HostClock:
 
     def lateness_s(self) -> float:
         return self._lateness_ns * 1e-9
+
+    def late_causes(self, cached: bool = False) -> dict[str, Any]:
+        """The late ticks by cause (see the class docstring), and the work before the ones
+        ``late_work`` counts (its summary: of the last ``refresh`` pass when ``cached``, O(1);
+        else scanned now)."""
+        w = self.work_before_late
+        return {"work": self.late_work, "sleep": self.late_sleep, "spin": self.late_spin,
+                "work_before": w.cached_summary() if cached else w.summary()}
+
+    def reset_late(self) -> None:
+        """Skipped deadlines and the late ticks' causes counted afresh."""
+        self.missed = self.late_work = self.late_sleep = self.late_spin = 0
+        self.work_before_late.reset()
 
     def next_deadline_ns(self) -> int:
         """The deadline of the next tick (monotonic ns): work between two ticks that ends before

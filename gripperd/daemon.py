@@ -364,6 +364,8 @@ class Daemon:
             self._hists.append(clock.lateness)
         self._loop_hists = len(self._hists)  # the loop's own: refreshed every other time
         self._hists += [st.cost for st in self.steps.values()] + [self.overrun]
+        if clock is not None:
+            self._hists.append(clock.work_before_late)
         self._refresh_i = 0
         self._refresh_j = self._loop_hists
         self._refresh_turn = False
@@ -781,6 +783,9 @@ class Daemon:
             # waited for the slack, the runs it was forced into
             "housekeeping_steps": {name: st.summary() for name, st in self.steps.items()},
             "housekeeping_overrun": self.overrun.cached_summary(),
+            # the host clock's late ticks by cause: the work before ran long, the sleep woke
+            # late, the spin was held (clocks.HostClock)
+            "late_causes": self.clock.late_causes(cached=True) if self.clock is not None else None,
         }
 
     def _status_json_exact(self, status: dict[str, Any]) -> bytes:
@@ -872,7 +877,7 @@ class Daemon:
         c = self.counters
         c.boundaries = c.housekeeping_overruns = c.housekeeping_late_ticks = 0
         if self.clock is not None:
-            self.clock.missed = 0
+            self.clock.reset_late()
         self.engine.late_ticks = 0
 
     def _refresh_quantiles(self) -> None:

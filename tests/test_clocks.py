@@ -57,6 +57,64 @@ def test_a_stall_is_counted_and_skipped_not_caught_up():
     assert ft.t >= c.t0_ns + 4 * 50_000
 
 
+def test_each_late_tick_is_put_down_to_its_cause():
+    """Work that runs past the next deadline, a sleep that wakes past it and a spin held past it
+    are counted apart; on-time ticks are none of them; the three add up to the late ticks."""
+    ft = FakeTime()
+    c = HostClock(50e-6, spin_margin_s=15e-6, now_ns=ft.now, sleep=ft.sleep)
+    c.start()
+    late = 0
+
+    def tick_was_late() -> bool:
+        return c.lateness_s() > c.late_after_s
+
+    for _ in range(100):  # on time
+        c.wait()
+        late += tick_was_late()
+        ft.t += 5_000
+    assert late == 0 and c.late_causes()["work"] == 0
+    # the work: 130 us between two ticks (the next deadline 50 us after this one)
+    c.wait()
+    ft.t += 130_000
+    c.wait()
+    late += tick_was_late()
+    causes = c.late_causes()
+    assert (causes["work"], causes["sleep"], causes["spin"]) == (1, 0, 0)
+    # the work before that late tick: 130 us and the clock reads between (1 us each)
+    assert 130e-6 <= causes["work_before"]["max_s"] <= 133e-6
+    # the sleep: the thread woken 80 us past its deadline
+    ft.overshoot = 80_000 + 15_000
+    c.wait()
+    late += tick_was_late()
+    ft.overshoot = 2000
+    for _ in range(3):  # back on time
+        c.wait()
+        late += tick_was_late()
+    # the spin: the clock read that ends the spin comes 70 us late
+    reads = 0
+    base_now = ft.now
+
+    def held_read() -> int:
+        nonlocal reads
+        reads += 1
+        if reads == 3:  # entry, after the sleep, then inside the spin
+            ft.t += 70_000
+        return base_now()
+
+    c._now = held_read
+    c.wait()
+    late += tick_was_late()
+    c._now = base_now
+    for _ in range(10):
+        c.wait()
+        late += tick_was_late()
+    causes = c.late_causes()
+    assert (causes["work"], causes["sleep"], causes["spin"]) == (1, 1, 1)
+    assert late == 3
+    c.reset_late()
+    assert c.late_causes()["work"] == c.late_causes()["work_before"]["n"] == c.missed == 0
+
+
 def test_histogram_quantiles():
     h = Histogram(bin_ns=1000, bins=100)
     for ns in range(1000, 101_000, 1000):  # 1..100 us, one each

@@ -70,6 +70,45 @@ def _settle(d: Daemon, sock: zmq.Socket) -> None:
 
 
 # ----------------------------------------------------------------------------- the scheduler
+def test_stats_give_the_late_ticks_causes_and_reset_clears_them(tmp_path: Path) -> None:
+    d = _daemon(tmp_path, clock="host")
+    try:
+        c = d.clock
+        t = [10**9]  # simulated time: 1 us per read, a sleep takes what it was asked
+
+        def now() -> int:
+            t[0] += 1000
+            return t[0]
+
+        def sleep(s: float) -> None:
+            t[0] += round(s * 1e9)
+
+        c._now, c._sleep = now, sleep
+        c.start()
+        c.wait()
+        t[0] += 400_000  # the work since that tick began: 0.4 ms
+        c.wait()
+        c.wait()
+        assert c.late_work == 1 and c.missed == 7
+        for _ in range(4000):  # the histograms' quantile passes (stats reports the cached ones)
+            d._refresh_quantiles()
+        causes = d.stats()["late_causes"]
+        assert causes["work"] == 1 and causes["sleep"] == causes["spin"] == 0
+        assert causes["work_before"]["n"] == 1 and causes["work_before"]["max_s"] >= 400e-6
+        assert 400e-6 <= causes["work_before"]["p50_s"] <= 2e-3
+        d.reset_stats()
+        causes = d.stats()["late_causes"]
+        assert causes["work"] == causes["work_before"]["n"] == d.clock.missed == 0
+    finally:
+        d.shutdown()
+    (tmp_path / "sim").mkdir()
+    d = _daemon(tmp_path / "sim")
+    try:
+        assert d.stats()["late_causes"] is None  # no host clock
+    finally:
+        d.shutdown()
+
+
 def test_a_step_estimate_is_robust_to_one_long_run() -> None:
     st = Step("x", max_wait=3)
     st.record(5_000)
@@ -343,7 +382,8 @@ def test_the_loops_histograms_take_every_other_refresh(tmp_path: Path) -> None:
             d._refresh_quantiles()
         loop = [h.passes for h in d._hists[:d._loop_hists]]
         steps = [h.passes for h in d._hists[d._loop_hists:]]
-        assert len(loop) == 3 and len(steps) == len(d.steps) + 1  # and the overruns
+        # and the overruns' and the work before the host clock's work-late ticks
+        assert len(loop) == 3 and len(steps) == len(d.steps) + 2
         assert min(loop) >= 1 and min(steps) >= 1
         assert min(loop) > max(steps)
     finally:

@@ -14,6 +14,14 @@ def check_counts(r):
     # the loop stops at the first deadline at or past the planned count; a skip may overshoot
     assert r["planned_ticks"] <= r["deadlines"] <= r["planned_ticks"] + r["missed"]
     assert r["late_tick_rate"] == r["missed"] / r["deadlines"]
+    # late ticks: started more than a period late, each put down to one cause
+    c = r["late_causes"]
+    assert r["late_ticks"] == c["work"] + c["sleep"] + c["spin"]
+    period_ns = round(r["period_s"] * 1e9)
+    above = sum(n for edge, n in h["bins"] if round(edge * 1e9) > period_ns) + h["overflow"]
+    from_edge = sum(n for edge, n in h["bins"] if round(edge * 1e9) >= period_ns) + h["overflow"]
+    assert above <= r["late_ticks"] <= from_edge
+    assert c["work_before"]["n"] == c["work"]
 
 
 def test_short_run_on_the_host_clock():
