@@ -371,14 +371,16 @@ def start_bare_loop(seconds: float, spin_margin_s: float | None = None,
                             stderr=out, text=True, cwd=ROOT)
 
 
-def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
+def rtt_floor(round_trips: int, beside_loop: bool = False,
+              spin_margin_s: float | None = None) -> dict:
     """The round trip's floor: `status` requests paced as (e)'s, by a client that drains
     telemetry meanwhile as (e)'s does, against a server that answers at once and publishes
     telemetry of the daemon's size and rate (bench/load.py echo: the daemon's hardening, no
     loop), under the same load (the CPU hogs and the burst clients, on the echo's endpoints).
     ``beside_loop``: the bare paced 20 kHz loop (`gripperd latency-test`) holds LOOP_CPU as the
     daemon's loop does, and the server runs on another CPU: what the machine leaves the
-    clients when one CPU is a 20 kHz loop."""
+    clients when one CPU is a 20 kHz loop; ``spin_margin_s``: that loop's (the more it spins,
+    the more of its CPU it holds)."""
     tmp = devclock.scratch("echo-")
     cmd_ep, tlm_ep = f"ipc://{tmp}/cmd.sock", f"ipc://{tmp}/tlm.sock"
     bare = None
@@ -386,8 +388,9 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     if beside_loop:
         others = [c for c in CPUS if c != LOOP_CPU]
         echo_cpu = others[0] if others else LOOP_CPU
-        bare = start_bare_loop(round_trips * RTT_INTERVAL_S + 30, quiet=True)
+        bare = start_bare_loop(round_trips * RTT_INTERVAL_S + 30, spin_margin_s, quiet=True)
         time.sleep(2.0)
+        k0 = loadgen.snapshot(bare.pid)
     proc = subprocess.Popen([sys.executable, str(ROOT / "bench" / "load.py"), "echo", cmd_ep,
                              tlm_ep, str(echo_cpu)], cwd=ROOT)
     try:
@@ -406,6 +409,7 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
                     sub.recv(max(0.0, t0 + RTT_INTERVAL_S - time.perf_counter()))
         client.close()
         sub.close()
+        loop_cpu = loadgen.delta(k0, loadgen.snapshot(bare.pid))["cpu_pct"] if bare else None
     finally:
         devclock.stop_process(proc)
         if bare is not None:
@@ -413,7 +417,25 @@ def rtt_floor(round_trips: int, beside_loop: bool = False) -> dict:
     a = np.array(rtt)
     return {"requests": round_trips, "p50_s": float(np.percentile(a, 50)),
             "p99_s": float(np.percentile(a, 99)), "max_s": float(a.max()),
-            "server_cpu": echo_cpu, "beside_loop": beside_loop}
+            "server_cpu": echo_cpu, "beside_loop": beside_loop, "spin_margin_s": spin_margin_s,
+            "loop_cpu_pct": loop_cpu}
+
+
+def busy_margin(floors: dict, cpu_pct: float | None) -> float | None:
+    """The spin margin at which the bare loop (the loaded sweep of ``floors``) holds
+    ``cpu_pct`` of its CPU, interpolated between the sweep's margins (None without them)."""
+    pts = sorted((f["spin_margin_s"], f["kernel_counts"]["cpu_pct"]) for k, f in floors.items()
+                 if k.startswith("loaded, margin") and "kernel_counts" in f)
+    if cpu_pct is None or len(pts) < 2:
+        return None
+    cpus = [c for _, c in pts]
+    if cpus != sorted(cpus):  # not monotonic (a noisy sweep): the nearest point
+        return min(pts, key=lambda p: abs(p[1] - cpu_pct))[0]
+    return float(np.interp(cpu_pct, cpus, [m for m, _ in pts]))
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f} %"
 
 
 def latency_floor(seconds: float, loaded: bool, spin_margin_s: float | None = None) -> dict:
@@ -608,11 +630,11 @@ def _steps_table(daemons: dict) -> list[str]:
 
 
 def _late_cell(late: int | None, ticks: int, causes: dict | None) -> str:
-    """"N of T (x %): work / sleep / spin"."""
+    """"N of T (x %): work / carried / sleep / spin"."""
     if late is None or not causes:
         return "-"
     return (f"{late:,} of {ticks:,} ({100 * late / max(1, ticks):.3f} %): {causes['work']:,} / "
-            f"{causes['sleep']:,} / {causes['spin']:,}")
+            f"{causes['carried']:,} / {causes['sleep']:,} / {causes['spin']:,}")
 
 
 def _causes_table(daemons: dict, floors: dict) -> list[str]:
@@ -631,19 +653,22 @@ def _causes_table(daemons: dict, floors: dict) -> list[str]:
     if not rows:
         return []
     L = ["", "Where the host clock's late ticks came from (`HostClock.late_causes`): *work*, "
-         "the wait began after the next deadline (the work since the last tick began ran long, "
-         "or was held; the simulated plant's catch-up after skipped deadlines is part of it); "
-         "*sleep*, the sleep returned after the next deadline (the kernel or the hypervisor "
-         "woke the thread late); *spin*, the thread was held while it spun. The work before a "
-         "work-late tick, p50 / p99 / max:", "",
+         "the wait began after the next deadline after more than a period of work since the "
+         "last tick began (the tick, the housekeeping, a stall in them; with the simulated rig "
+         "also the plant's catch-up over skipped deadlines); *carried*, it began after the next "
+         "deadline after less than a period of work: the tick before began late; *sleep*, the "
+         "sleep returned after the next deadline (the kernel or the hypervisor woke the thread "
+         "late); *spin*, the thread was held while it spun. The work before a work-late tick, "
+         "p50 / p99 / max:", "",
          "| run | late ticks | work (of them, made late by the housekeeping) | work before it "
-         "| sleep | spin |", "|---|---|---|---|---|---|"]
+         "| carried | sleep | spin |", "|---|---|---|---|---|---|---|"]
     for name, late, ticks, c, hk in rows:
         w = c["work_before"]
         hk_s = f" ({hk:,})" if hk is not None else ""
         L.append(f"| {name} | {late:,} of {ticks:,} ({100 * late / max(1, ticks):.3f} %) | "
                  f"{c['work']:,}{hk_s} | {fmt_us(w.get('p50_s'))} / {fmt_us(w.get('p99_s'))} / "
-                 f"{fmt_us(w.get('max_s'))} | {c['sleep']:,} | {c['spin']:,} |")
+                 f"{fmt_us(w.get('max_s'))} | {c['carried']:,} | {c['sleep']:,} | "
+                 f"{c['spin']:,} |")
     return L
 
 
@@ -794,8 +819,10 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
          f"{daemons['device_loaded'].get('e_rtt_p99_s', float('nan')) * 1e3:.3f} ms (a server "
          f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms; "
          f"the same on another CPU while the bare 20 kHz loop holds the loop's: "
-         f"{(floors.get('rtt_beside_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} ms)",
-         "≤ 2 ms", rtt_p99_all <= 2e-3),
+         f"{(floors.get('rtt_beside_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} ms; "
+         f"beside a bare loop that holds as much of its CPU as the daemon's loop: "
+         f"{(floors.get('rtt_beside_busy_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} "
+         "ms)", "≤ 2 ms", rtt_p99_all <= 2e-3),
         ("Telemetry samples lost, all four daemon runs", f"{lost_all}", "0", lost_all == 0),
         ("Daemon RSS with mlockall in effect (host, idle)", f"{g1['VmRSS_kB'] / 1024:.1f} MiB "
          f"(locked resident {g1['Locked_kB'] / 1024:.1f} MiB)", "≤ 150 MiB",
@@ -895,12 +922,13 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
           "tick, no sockets) with the daemon's hardening on the same CPU, idle at the configured "
           "spin margin and loaded at each of a range (the loop thread's CPU use against RT "
           "throttling's 95 %: below the margin it sleeps, within it it spins):", "",
-          "| run | late ticks (> 1 period), by cause: work / sleep / spin | skipped deadlines | "
+          "| run | late ticks (> 1 period), by cause: work / carried / sleep / spin | "
+          "skipped deadlines | "
           "lateness p50 / p99 / p99.9 / max | loop thread CPU |",
           "|---|---|---|---|---|"]
     for key, f in floors.items():
         # the configured margin's row (also under its margin), and the round trips: elsewhere
-        if key in ("loaded", "rtt", "rtt_beside_loop"):
+        if key in ("loaded", "rtt", "rtt_beside_loop", "rtt_beside_busy_loop"):
             continue
         if "error" in f:
             L.append(f"| {key} | {f['error']} | | | |")
@@ -930,7 +958,19 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
                   f"on CPU {rb['server_cpu']} beside the hog: p50 / p99 / max "
                   f"{rb['p50_s'] * 1e3:.3f} / {rb['p99_s'] * 1e3:.3f} / "
                   f"{rb['max_s'] * 1e3:.2f} ms: what the machine leaves the clients while one "
-                  "CPU runs a 20 kHz loop."]
+                  f"CPU runs a 20 kHz loop (that loop used {_pct(rb.get('loop_cpu_pct'))} of its "
+                  "CPU)."]
+        bb = floors.get("rtt_beside_busy_loop") or {}
+        if "p50_s" in bb:
+            dk = (daemons.get("host_loaded") or {}).get("d_kernel") or {}
+            L += ["", "The clients get what the loop's CPU leaves them: the same again beside a "
+                  "bare loop that spins longer (spin margin "
+                  f"{bb['spin_margin_s'] * US:.1f} µs, chosen from the sweep below to hold as "
+                  f"much of its CPU as the loaded host-clock daemon's loop did): it used "
+                  f"{_pct(bb.get('loop_cpu_pct'))} (the daemon's loop: "
+                  f"{_pct(dk.get('cpu_pct'))}), and the round trip was p50 / p99 / max "
+                  f"{bb['p50_s'] * 1e3:.3f} / {bb['p99_s'] * 1e3:.3f} / "
+                  f"{bb['max_s'] * 1e3:.2f} ms."]
     elif rf:
         L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
@@ -1012,12 +1052,6 @@ def main() -> int:
         floors[name] = latency_floor(floor_s, loaded, margin)
         if loaded and margin == margin0:
             floors["loaded"] = floors[name]  # the configured margin: the acceptance's floor
-    log("(e) the round trip's floor: a server that answers at once, loaded ...")
-    try:
-        floors["rtt"] = rtt_floor(100 if quick else 1000)
-        floors["rtt_beside_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True)
-    except Exception as exc:
-        floors["rtt"] = {"error": f"{type(exc).__name__}: {exc}"}
     daemons = {}
     quiet, total = (2.0, 5.0) if quick else (10.0, 62.0)
     short_q, short_t = (2.0, 5.0) if quick else (8.0, 16.0)
@@ -1032,6 +1066,16 @@ def main() -> int:
         except Exception as exc:
             daemons[key] = {"error": f"{type(exc).__name__}: {exc}"}
             log(f"  failed: {daemons[key]['error']}")
+    log("(e) the round trip's floor: a server that answers at once, loaded ...")
+    try:
+        floors["rtt"] = rtt_floor(100 if quick else 1000)
+        floors["rtt_beside_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True)
+        busy = busy_margin(floors, (daemons["host_loaded"].get("d_kernel") or {}).get("cpu_pct"))
+        if busy is not None:
+            floors["rtt_beside_busy_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True,
+                                                       spin_margin_s=busy)
+    except Exception as exc:
+        floors["rtt"] = {"error": f"{type(exc).__name__}: {exc}"}
     wall = time.monotonic() - t_all
     if "error" in daemons["host_idle"] or "error" in daemons["host_loaded"]:
         print(json.dumps(daemons, indent=1, default=str))

@@ -140,11 +140,17 @@ class HostClock:
     """Paces ticks at ``period_s`` on the monotonic clock (HAL ``Clock``).
 
     A tick is *late* when it starts more than one period after its deadline (the next deadline
-    has passed).  Each late tick is put down to one of three causes, counted apart: ``late_work``
-    (``wait`` was entered after the next deadline: the work since the previous tick started, or
-    a stall in it, ran long; ``work_before_late`` holds how long that work took),
-    ``late_sleep`` (the sleep returned after the next deadline: the kernel or the hypervisor
-    woke the thread late) and ``late_spin`` (the thread was held while it spun).
+    has passed).  Each late tick is put down to one of four causes, counted apart:
+
+    * ``late_work``: ``wait`` was entered after the next deadline, and the work since the
+      previous tick began (or a stall in it) took more than a period itself
+      (``work_before_late`` holds how long it took);
+    * ``late_carried``: entered after the next deadline after less than a period of work: the
+      previous tick began late (a late tick, held in its sleep say, makes the next one late too
+      unless the work between them is short enough);
+    * ``late_sleep``: the sleep returned after the next deadline (the kernel or the hypervisor
+      woke the thread late);
+    * ``late_spin``: the thread was held while it spun.
     """
 
     lockstep = False
@@ -165,7 +171,7 @@ class HostClock:
         self.missed = 0
         self._lateness_ns = 0
         self.lateness = Histogram(bin_ns=500, bins=4000)
-        self.late_work = self.late_sleep = self.late_spin = 0
+        self.late_work = self.late_carried = self.late_sleep = self.late_spin = 0
         self.work_before_late = Histogram(bin_ns=1000, bins=2000)
         self._began_ns = 0  # when the last wait returned: the current tick's start
 
@@ -187,8 +193,12 @@ class HostClock:
             self.missed += skip
             k += skip
             lateness = late  # measured from the first deadline that was due
-            self.late_work += 1
-            self.work_before_late.add(now - self._began_ns)
+            work = now - self._began_ns
+            if work > self.period_ns:
+                self.late_work += 1
+                self.work_before_late.add(work)
+            else:
+                self.late_carried += 1
         else:
             remaining = -late
             if remaining > self.margin_ns:
@@ -219,12 +229,13 @@ class HostClock:
         ``late_work`` counts (its summary: of the last ``refresh`` pass when ``cached``, O(1);
         else scanned now)."""
         w = self.work_before_late
-        return {"work": self.late_work, "sleep": self.late_sleep, "spin": self.late_spin,
+        return {"work": self.late_work, "carried": self.late_carried, "sleep": self.late_sleep,
+                "spin": self.late_spin,
                 "work_before": w.cached_summary() if cached else w.summary()}
 
     def reset_late(self) -> None:
         """Skipped deadlines and the late ticks' causes counted afresh."""
-        self.missed = self.late_work = self.late_sleep = self.late_spin = 0
+        self.missed = self.late_work = self.late_carried = self.late_sleep = self.late_spin = 0
         self.work_before_late.reset()
 
     def next_deadline_ns(self) -> int:

@@ -74,7 +74,7 @@ def run_latency_test(seconds: float, rate_Hz: float = 20000.0, spin_margin_s: fl
         "missed": clock.missed,
         "late_tick_rate": clock.missed / deadlines,
         # ticks that started more than a period late (the daemon's "late ticks"), by cause
-        "late_ticks": clock.late_work + clock.late_sleep + clock.late_spin,
+        "late_ticks": clock.late_work + clock.late_carried + clock.late_sleep + clock.late_spin,
         "late_causes": clock.late_causes(),
         "lateness": hist.summary(),
         "histogram": {
@@ -159,8 +159,8 @@ def format_latency(result: dict[str, Any], max_rows: int = 40) -> str:
         f"# Missed deadlines:   {result['missed']:d} "
         f"(late-tick rate {result['late_tick_rate']:.3g})",
         f"# Late ticks:         {result['late_ticks']:d} (started > 1 period late; by cause: "
-        f"work {result['late_causes']['work']:d}, sleep {result['late_causes']['sleep']:d}, "
-        f"spin {result['late_causes']['spin']:d})",
+        + ", ".join(f"{k} {result['late_causes'][k]:d}"
+                    for k in ("work", "carried", "sleep", "spin")) + ")",
     ]
     failures = result.get("failures", assess(result))
     if failures:

@@ -58,8 +58,9 @@ def test_a_stall_is_counted_and_skipped_not_caught_up():
 
 
 def test_each_late_tick_is_put_down_to_its_cause():
-    """Work that runs past the next deadline, a sleep that wakes past it and a spin held past it
-    are counted apart; on-time ticks are none of them; the three add up to the late ticks."""
+    """Work that runs past the next deadline, a late tick carried into the next one, a sleep
+    that wakes past it and a spin held past it are counted apart; on-time ticks are none of
+    them; the four add up to the late ticks."""
     ft = FakeTime()
     c = HostClock(50e-6, spin_margin_s=15e-6, now_ns=ft.now, sleep=ft.sleep)
     c.start()
@@ -79,14 +80,34 @@ def test_each_late_tick_is_put_down_to_its_cause():
     c.wait()
     late += tick_was_late()
     causes = c.late_causes()
-    assert (causes["work"], causes["sleep"], causes["spin"]) == (1, 0, 0)
+    assert (causes["work"], causes["carried"], causes["sleep"], causes["spin"]) == (1, 0, 0, 0)
     # the work before that late tick: 130 us and the clock reads between (1 us each)
     assert 130e-6 <= causes["work_before"]["max_s"] <= 133e-6
-    # the sleep: the thread woken 80 us past its deadline
+    for _ in range(3):  # back on time
+        c.wait()
+        late += tick_was_late()
+    # the sleep: the thread woken 80 us past its deadline; the next tick, after 5 us of work,
+    # starts 35 us past its own: on time
     ft.overshoot = 80_000 + 15_000
     c.wait()
     late += tick_was_late()
     ft.overshoot = 2000
+    ft.t += 5_000
+    c.wait()
+    late += tick_was_late()
+    assert c.late_causes()["sleep"] == 1 and late == 2
+    for _ in range(3):  # back on time
+        c.wait()
+        late += tick_was_late()
+    # woken 130 us past: the next tick, 5 us of work later, begins 85 us past its deadline
+    ft.overshoot = 130_000 + 15_000
+    c.wait()
+    late += tick_was_late()
+    ft.overshoot = 2000
+    ft.t += 5_000
+    c.wait()
+    late += tick_was_late()
+    assert c.late_causes()["sleep"] == 2 and c.late_causes()["carried"] == 1 and late == 4
     for _ in range(3):  # back on time
         c.wait()
         late += tick_was_late()
@@ -109,10 +130,12 @@ def test_each_late_tick_is_put_down_to_its_cause():
         c.wait()
         late += tick_was_late()
     causes = c.late_causes()
-    assert (causes["work"], causes["sleep"], causes["spin"]) == (1, 1, 1)
-    assert late == 3
+    assert (causes["work"], causes["carried"], causes["sleep"], causes["spin"]) == (1, 1, 2, 1)
+    assert late == 5
+    assert causes["work_before"]["n"] == 1  # the work ones only
     c.reset_late()
-    assert c.late_causes()["work"] == c.late_causes()["work_before"]["n"] == c.missed == 0
+    assert c.late_causes()["work"] == c.late_causes()["carried"] == 0
+    assert c.late_causes()["work_before"]["n"] == c.missed == 0
 
 
 def test_histogram_quantiles():

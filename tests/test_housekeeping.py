@@ -93,7 +93,7 @@ def test_stats_give_the_late_ticks_causes_and_reset_clears_them(tmp_path: Path) 
         for _ in range(4000):  # the histograms' quantile passes (stats reports the cached ones)
             d._refresh_quantiles()
         causes = d.stats()["late_causes"]
-        assert causes["work"] == 1 and causes["sleep"] == causes["spin"] == 0
+        assert causes["work"] == 1 and causes["carried"] == causes["sleep"] == causes["spin"] == 0
         assert causes["work_before"]["n"] == 1 and causes["work_before"]["max_s"] >= 400e-6
         assert 400e-6 <= causes["work_before"]["p50_s"] <= 2e-3
         d.reset_stats()

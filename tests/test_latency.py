@@ -16,7 +16,7 @@ def check_counts(r):
     assert r["late_tick_rate"] == r["missed"] / r["deadlines"]
     # late ticks: started more than a period late, each put down to one cause
     c = r["late_causes"]
-    assert r["late_ticks"] == c["work"] + c["sleep"] + c["spin"]
+    assert r["late_ticks"] == c["work"] + c["carried"] + c["sleep"] + c["spin"]
     period_ns = round(r["period_s"] * 1e9)
     above = sum(n for edge, n in h["bins"] if round(edge * 1e9) > period_ns) + h["overflow"]
     from_edge = sum(n for edge, n in h["bins"] if round(edge * 1e9) >= period_ns) + h["overflow"]
