@@ -4,16 +4,19 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint bench soak clean install-service schemas daqcore-san
+.PHONY: demo test lint bench soak clean install-service schemas daqcore-san gripcore-san
 
-# the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec);
-# without a C compiler it is left out and the driver runs its Python core (drivers/daq_core.py)
-$(STAMP): pyproject.toml drivers/_daqcore.c firmware/src/proto.c firmware/include/daqfw/proto.h
+# the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec)
+# and the fused GRIP tick in C (gripperd/_gripcore.c); without a C compiler they are left out and
+# the driver runs its Python core (drivers/daq_core.py), the supervisor the generated step
+$(STAMP): pyproject.toml drivers/_daqcore.c firmware/src/proto.c firmware/include/daqfw/proto.h \
+          gripperd/_gripcore.c
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	rm -f drivers/_daqcore.*.so
+	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@$(BIN)/python -c "from gripperd.drivers import daq_core; print('DAQ driver core:', daq_core.CORE)"
+	@$(BIN)/python -c "from gripperd import gripstep; print('GRIP step core:', gripstep.CORE)"
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -23,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports --no-cache
 
-test: $(STAMP) lint firmware-check daqcore-san
+test: $(STAMP) lint firmware-check daqcore-san gripcore-san
 	$(BIN)/python -m pytest
 
 # The DAQ driver's C core (drivers/_daqcore.c) built with ASan+UBSan, under its tests: both cores
@@ -39,6 +42,20 @@ daqcore-san: $(STAMP)
 	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
 	  GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
 	  tests/test_daq_core.py tests/test_daq.py
+
+# The fused GRIP tick in C (gripperd/_gripcore.c) built with ASan+UBSan, under its tests: bit for
+# bit against the generated Python step, fuzzed inputs, and the fused step's composition tests
+GRIP_SAN_SO := build/san/_gripcore.so
+gripcore-san: $(STAMP)
+	@mkdir -p build/san
+	$(CC) -std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
+	  -fno-sanitize-recover=undefined -Wall -Wextra -Werror -fPIC -shared \
+	  -I"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["include"])')" \
+	  gripperd/_gripcore.c -o $(GRIP_SAN_SO)
+	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
+	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
+	  GRIPPERD_GRIP_CORE_LIB=$(GRIP_SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
+	  tests/test_gripcore.py tests/test_gripstep.py
 
 # the JSON Schemas in docs/ (protocol and configuration), generated from the pydantic models
 schemas: $(STAMP)

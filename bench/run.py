@@ -45,12 +45,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gripperd import studies  # noqa: E402
+from gripperd import gripstep, studies  # noqa: E402
 from gripperd.actuation import InputMap  # noqa: E402
 from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa: E402
 from gripperd.clocks import Histogram  # noqa: E402
-from gripperd.compensator import MatrixCompensator  # noqa: E402
+from gripperd.compensator import LqgCompensator, MatrixCompensator  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
+from gripperd.gripstep import build_grip_step  # noqa: E402
 from gripperd.harness import LockstepHarness  # noqa: E402
 from gripperd.safety import SafetyChain  # noqa: E402
 from gripperd.supervisor import State  # noqa: E402
@@ -126,12 +127,18 @@ def bench_math(n: int, rounds: int = 10) -> dict:
     cfg = b.cfg
     d = b.engine.design
     y, r = 0.003, 10e-6
-    step = sup._grip_step
+    step = sup._grip_step  # the supervisor's: the C step where it is built
     ref = MatrixCompensator(d)
     imap, safety = InputMap(cfg), SafetyChain.from_config(cfg)
+    # the generated Python step (the C step's reference) on a compensator of its own
+    py_comp = LqgCompensator(d)
+    py_comp.s[:] = sup.comp.s
+    py_comp.m[:] = sup.comp.m
+    py_comp.g[:] = sup.comp.g
+    py_step = build_grip_step(py_comp, imap, safety, core="python")[0]
     m = max(1, n // rounds)
-    fused_s, numpy_s = [], []
-    v_f = v_n = 68.0
+    fused_s, python_s, numpy_s = [], [], []
+    v_f = v_p = v_n = 68.0
     for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(m):
@@ -139,14 +146,21 @@ def bench_math(n: int, rounds: int = 10) -> dict:
         fused_s.append((time.perf_counter() - t0) / m)
         t0 = time.perf_counter()
         for _ in range(m):
+            v_p = py_step(y, r, v_p)
+        python_s.append((time.perf_counter() - t0) / m)
+        t0 = time.perf_counter()
+        for _ in range(m):
             u = ref.update(y, r)
             v_n = safety.apply(imap.voltage(u), v_n)
             ref.predict(imap.equivalent(v_n))
         numpy_s.append((time.perf_counter() - t0) / m)
     ratios = [b_ / a_ for a_, b_ in zip(fused_s, numpy_s, strict=True)]
+    py_ratios = [b_ / a_ for a_, b_ in zip(python_s, numpy_s, strict=True)]
     return {"fused_step_s": float(np.median(fused_s)), "numpy_step_s": float(np.median(numpy_s)),
+            "python_step_s": float(np.median(python_s)), "core": gripstep.CORE,
             "ratio": float(np.median(ratios)), "rounds": rounds,
-            "ratio_min": min(ratios), "ratio_max": max(ratios)}
+            "ratio_min": min(ratios), "ratio_max": max(ratios),
+            "python_ratio": float(np.median(py_ratios))}
 
 
 def bench_numpy_tick(n: int, tick: dict) -> dict:
@@ -489,7 +503,8 @@ def short_key_figures(r: dict) -> dict[str, float]:
     """The figures whose spread is published (seconds, ratios, ticks/s)."""
     out = {"a_p50_s": r["a"]["p50_s"], "a_p99_s": r["a"]["p99_s"], "a_p999_s": r["a"]["p999_s"],
            "a_of_p50_s": r["a_offset_free"]["p50_s"], "b_ticks_per_s": r["b"]["ticks_per_s"],
-           "c_ratio": r["c"]["ratio"], "c_tick_ratio_p50": r["c_tick"]["ratio_p50"]}
+           "c_ratio": r["c"]["ratio"], "c_python_ratio": r["c"]["python_ratio"],
+           "c_tick_ratio_p50": r["c_tick"]["ratio_p50"]}
     h = r.get("h") or {}
     if h and "error" not in h:
         null = h["null"]["tick"]
@@ -806,8 +821,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         ("(a) … p99", sp(sprd, "a_p99_s") + " µs", "≤ 10 µs", sprd["a_p99_s"]["median"] <= 10e-6),
         ("(b) lockstep with the simulated rig", sp(sprd, "b_ticks_per_s", 1, "{:,.0f}")
          + " ticks/s", "≥ 100,000", sprd["b_ticks_per_s"]["median"] >= 100_000),
-        ("(c) GRIP math, fused vs numpy", sp(sprd, "c_ratio", 1, "{:.2f}") + "× cheaper", "≥ 5×",
-         sprd["c_ratio"]["median"] >= 5),
+        ("(c) GRIP math, fused vs numpy", sp(sprd, "c_ratio", 1, "{:.2f}") + "× cheaper (the "
+         f"{c['core']} step; the generated Python step: "
+         f"{sp(sprd, 'c_python_ratio', 1, '{:.2f}')}×)", "≥ 5×", sprd["c_ratio"]["median"] >= 5),
         ("Host clock under load: late ticks", f"{100 * late_rate:.3f} %, "
          f"{100 * hk_late / max(1, host_load['d_loop']['ticks']):.3f} % made late by the "
          f"housekeeping (bare loop under the CPU hogs, same definition: {100 * fl_late:.3f} % "
@@ -879,6 +895,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"(first run {c['fused_step_s'] * US:.2f} vs {c['numpy_step_s'] * US:.2f} µs, its "
         f"rounds {c.get('ratio_min', c['ratio']):.1f}–{c.get('ratio_max', c['ratio']):.1f}×) | "
         f"{sp(sprd, 'c_ratio', 1, '{:.2f}')}× |",
+        f"| (c) the same, the generated Python step (the {c['core']} step's reference; first run "
+        f"{c['python_step_s'] * US:.2f} µs) vs numpy | "
+        f"{sp(sprd, 'c_python_ratio', 1, '{:.2f}')}× |",
         f"| (c) whole tick p50, numpy math / fused | "
         f"{sp(sprd, 'c_tick_ratio_p50', 1, '{:.1f}')}× |",
         "",

@@ -16,14 +16,54 @@ and ``counts = [clamped, slewed]``.
 
 from __future__ import annotations
 
+import importlib
+import importlib.machinery
+import importlib.util
 import math
+import os
+import sys
 from collections.abc import Callable
+from types import ModuleType
+
+import numpy as np
 
 from gripperd import tickcode
 from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator, gain_error_lines
+from gripperd.design import GAIN_ERROR_BOUNDS
 from gripperd.safety import SafetyChain
 from gripperd.tickcode import lit as _lit
+
+GripStep = Callable[[float, float, float], float]
+MAP_KINDS = {"none": 0, "quadratic": 1, "static": 2}
+"""The input map's kinds as the C step numbers them."""
+
+
+def _c_core() -> ModuleType | None:
+    """The C step's module when it is built (``GRIPPERD_GRIP_CORE_LIB``: the extension from that
+    file instead, e.g. a sanitizer build)."""
+    lib = os.environ.get("GRIPPERD_GRIP_CORE_LIB")
+    if lib:
+        name = "gripperd._gripcore"
+        spec = importlib.util.spec_from_loader(
+            name, importlib.machinery.ExtensionFileLoader(name, lib))
+        assert spec is not None
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)  # type: ignore[union-attr]
+        return mod
+    try:  # by name: ``from gripperd import`` would read as an import of the package's API
+        return importlib.import_module("gripperd._gripcore")
+    except ImportError:
+        return None
+
+
+_gripcore = _c_core()
+CORE = "c" if _gripcore is not None and os.environ.get("GRIPPERD_GRIP_CORE") != "python" \
+    else "python"
+"""Which GRIP step ``build_grip_step`` returns: "c" (gripperd/_gripcore.c, the generated step's
+arithmetic in C) when it is built, unless ``GRIPPERD_GRIP_CORE=python``; else the generated
+Python step."""
 
 
 def _steps(table: list[float]) -> list[float]:
@@ -32,12 +72,64 @@ def _steps(table: list[float]) -> list[float]:
     return [b - a for a, b in zip(table, table[1:], strict=False)]
 
 
+def map_constants(imap: InputMap) -> list[float]:
+    """The input map's constants in the C step's order, the same floats as the generated step's
+    literals: v0, v0², 1/q, q, 1/u_step, u_step, the v table's last entry and index, 1/v_step,
+    the u table's last entry and index."""
+    v0 = imap.v0
+    return [v0, v0 * v0, 1.0 / imap.q, imap.q, 1.0 / imap._u_step, imap._u_step,
+            float(imap._v_tab[-1]) if imap.kind == "static" else 0.0,
+            float(len(imap._v_tab) - 1) if imap.kind == "static" else 0.0,
+            1.0 / imap._v_step,
+            float(imap._u_tab[-1]) if imap.kind == "static" else 0.0,
+            float(len(imap._u_tab) - 1) if imap.kind == "static" else 0.0]
+
+
+def _f64(x: object) -> bytes:
+    return np.ascontiguousarray(x, dtype=np.float64).tobytes()
+
+
+def build_c_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
+                      counts: list[int]) -> GripStep:
+    """The fused GRIP tick of gripperd/_gripcore.c over the compensator's own lists: the
+    generated step's arithmetic with the time update as the plain matrix product (bit for bit
+    the generated step of a ``plain`` compensator)."""
+    if _gripcore is None:
+        raise RuntimeError("gripperd._gripcore is not built (pip install -e . with a C compiler)")
+    d = comp.design
+    A, B = d.model.A, d.model.B.ravel()
+    static = imap.kind == "static"
+    core = _gripcore.GripStep(
+        s=comp.s, m=comp.m, g=comp.g, counts=counts, cy=_f64(d.Cy.ravel()),
+        cf=_f64(d.model.C.ravel()), kc=_f64(d.Kc.ravel()), ab=_f64(np.column_stack([A, B])),
+        lc=float(d.Lc), gain_error=bool(d.gain_error), th_lo=float(GAIN_ERROR_BOUNDS[0]),
+        th_hi=float(GAIN_ERROR_BOUNDS[1]), map_kind=MAP_KINDS[imap.kind],
+        map_constants=_f64(map_constants(imap)),
+        vt=_f64(imap._v_tab if static else []), vd=_f64(_steps(imap._v_tab) if static else []),
+        ut=_f64(imap._u_tab if static else []), ud=_f64(_steps(imap._u_tab) if static else []),
+        v_max=float(safety.v_max), slew=float(safety.slew_per_tick))
+    return core.step  # type: ignore[no-any-return]
+
+
+def step_lists(step: GripStep) -> tuple[list[float], list[float], list[float | bool]]:
+    """The compensator lists (s, m, g) a step built here works on, either core."""
+    own = getattr(step, "__self__", None)  # the C step: a method of its GripStep
+    if own is not None and hasattr(own, "s"):
+        return own.s, own.m, own.g
+    names = step.__code__.co_varnames[:step.__code__.co_argcount]  # type: ignore[attr-defined]
+    bound = dict(zip(names[-len(step.__defaults__):], step.__defaults__,  # type: ignore
+                     strict=True))
+    return bound["s"], bound["m"], bound["g"]
+
+
 def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
-                    counts: list[int] | None = None
-                    ) -> tuple[Callable[[float, float, float], float], list[int], str]:
+                    counts: list[int] | None = None, core: str | None = None
+                    ) -> tuple[GripStep, list[int], str]:
     """(step, counts, source): the fused GRIP tick for these pieces (``counts``, when given,
-    is shared: the steps of several operating points count into one list).  The time update
-    is written as the compensator's is (``comp.plain``: the matrix product)."""
+    is shared: the steps of several operating points count into one list).  ``source`` is the
+    generated Python step, its time update written as the compensator's is (``comp.plain``:
+    the matrix product); ``step`` is that function, or with ``core`` "c" (default ``CORE``)
+    the C step (``build_c_grip_step``)."""
     d = comp.design
     n = comp.n
     v0 = imap.v0
@@ -120,4 +212,6 @@ def build_grip_step(comp: LqgCompensator, imap: InputMap, safety: SafetyChain,
                              "ut": imap._u_tab, "ud": _steps(imap._u_tab), "sqrt": math.sqrt,
                              "floor": math.floor}
     tickcode.compile_tick(source, "grip-step", ns)
+    if (core or CORE) == "c":
+        return build_c_grip_step(comp, imap, safety, counts), counts, source
     return ns["step"], counts, source  # type: ignore[return-value]

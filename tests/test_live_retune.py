@@ -29,6 +29,7 @@ from gripperd.design import design
 from gripperd.drivers.hal import Rig
 from gripperd.drivers.sim import SimRig
 from gripperd.engine import LoopEngine, Recorder
+from gripperd.gripstep import step_lists
 from gripperd.livemodel import MODEL_SWAP_INTERVAL_S
 from gripperd.retune import adopt_model
 from gripperd.supervisor import State
@@ -364,12 +365,12 @@ def test_a_scheduled_design_swaps_every_operating_point(tmp_path: Path) -> None:
         sup = live.d.sup
         assert live.req("load_model", model=shifted_model(live.cfg))["ok"]
         s = live.d.engine.comp.s
-        assert sup.schedule and all(any(x is s for x in step.__defaults__)
+        assert sup.schedule and all(step_lists(step)[0] is s
                                     for _, step, _ in sup.schedule.values())
-        assert any(x is s for x in sup._grip_step.__defaults__)
+        assert step_lists(sup._grip_step)[0] is s
         live.req("grip", force_N=GRIP_N)
         live.run_until(State.GRIP, limit_s=5.0)
-        assert any(x is s for x in sup._grip_step.__defaults__)
+        assert step_lists(sup._grip_step)[0] is s
         assert sup.input_map is not sup._base_map
         live.run(0.1)
         assert sup.state == State.GRIP and sup.fault.name == "NONE"
