@@ -162,3 +162,4 @@ def test_the_staged_copy_builds_the_package(tmp_path):
     assert (lib / "gripperd" / "configs" / "rig.toml").is_file()
     if shutil.which("cc") or shutil.which("gcc"):
         assert list((lib / "gripperd" / "drivers").glob("_daqcore*.so"))
+        assert list((lib / "gripperd").glob("_gripcore*.so"))
