@@ -37,10 +37,14 @@ typedef struct {
     PyObject *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
     PyObject *rx_seq, *expect_idx, *t_ref; /* None or a number, as in Python */
     long long device_flags, delay_samples;
+    long long steady_refills; /* refills done by _refill_steady */
     char armed, arm_confirmed, measuring, skip_backlog, progress_pending, connected; /* bools */
 } Core;
 
 static PyObject *ProtocolError; /* gripperd.drivers.daq_protocol.ProtocolError */
+static PyObject *s_fatal, *s_fault, *s_pending, *s_tx_seq, *s_output_frames, *s_outputs_sent,
+    *s_feed, *s_await_frames, *s_use_frames, *s_malformed, *s_ser, *s_write_port, *s_read_port,
+    *s_in_waiting, *s_last_tx, *s_writes, *s_reads, *s_max_backlog, *s_next_k, *s_flush;
 static PyObject *s_refill, *s_scale, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_echoes, *s_seq_gaps,
     *s_lost_samples, *s_lost_spans, *s_out_of_order, *s_late_arrival_frames,
     *s_saturated_samples, *s_late_output_frames, *s_clamped_output_frames,
@@ -261,14 +265,7 @@ static PyObject *Core_queue_output(Core *self, PyObject *code) {
 
 /* _output_frame(seq, first, n): the wire bytes of the OUTPUT frame tagged first whose n codes
  * are in _obuf (header and CRC written around them, COBS, the delimiter). */
-static PyObject *Core_output_frame(Core *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "_output_frame(seq, first, n)");
-        return NULL;
-    }
-    long long seq = PyLong_AsLongLong(args[0]), first = PyLong_AsLongLong(args[1]);
-    long long n = PyLong_AsLongLong(args[2]);
-    if (PyErr_Occurred()) return NULL;
+static PyObject *output_frame(Core *self, long long seq, long long first, long long n) {
     if (n < 0 || n > MAX_OUTPUTS_PER_FRAME || self->obuf == NULL || !PyByteArray_Check(self->obuf) ||
         PyByteArray_GET_SIZE(self->obuf) < (Py_ssize_t)DAQ_MAX_FRAME) {
         PyErr_SetString(PyExc_ValueError, "DAQ core: bad OUTPUT frame");
@@ -281,6 +278,17 @@ static PyObject *Core_output_frame(Core *self, PyObject *const *args, Py_ssize_t
     uint8_t out[DAQ_MAX_ENCODED + 1];
     size_t k = daq_frame_wrap(raw, len, out);
     return PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)k);
+}
+
+static PyObject *Core_output_frame(Core *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "_output_frame(seq, first, n)");
+        return NULL;
+    }
+    long long seq = PyLong_AsLongLong(args[0]), first = PyLong_AsLongLong(args[1]);
+    long long n = PyLong_AsLongLong(args[2]);
+    if (PyErr_Occurred()) return NULL;
+    return output_frame(self, seq, first, n);
 }
 
 /* ------------------------------------------------------------------ a DATA frame */
@@ -471,6 +479,271 @@ done:
     return result;
 }
 
+/* ------------------------------------------------------------------ the steady refill */
+/* 1 when attribute ``name`` of ``obj`` is None, 0 when not, -1 with an exception. */
+static int attr_none(PyObject *obj, PyObject *name) {
+    PyObject *v = PyObject_GetAttr(obj, name);
+    if (v == NULL) return -1;
+    int r = v == Py_None;
+    Py_DECREF(v);
+    return r;
+}
+
+static int call_method1(PyObject *obj, PyObject *name, PyObject *arg) {
+    PyObject *r = PyObject_CallMethodOneArg(obj, name, arg);
+    if (r == NULL) return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
+/* The port's exception in flight, through _port_error (the driver's error raised instead, or
+ * the exception raised on); always -1. */
+static int port_error(PyObject *me, int writing) {
+    PyObject *type, *value, *tb;
+    PyErr_Fetch(&type, &value, &tb);
+    PyErr_NormalizeException(&type, &value, &tb);
+    if (tb != NULL && value != NULL) PyException_SetTraceback(value, tb);
+    PyObject *r = PyObject_CallMethod(me, "_port_error", "OO", value ? value : Py_None,
+                                      writing ? Py_True : Py_False);
+    if (r == NULL) { /* the driver's error, chained as Python's is */
+        Py_XDECREF(type);
+        Py_XDECREF(value);
+        Py_XDECREF(tb);
+        return -1;
+    }
+    Py_DECREF(r);
+    PyErr_Restore(type, value, tb);
+    return -1;
+}
+
+/* SerialDaq._write: the bytes to the port, the time of it, the count. */
+static int link_write(Core *self, PyObject *ser, PyObject *data) {
+    PyObject *me = (PyObject *)self;
+    PyObject *r = PyObject_CallMethodOneArg(ser, s_write_port, data);
+    if (r == NULL) return port_error(me, 1);
+    Py_DECREF(r);
+    PyObject *t = PyObject_CallNoArgs(self->now);
+    if (t == NULL) return -1;
+    int bad = PyObject_SetAttr(me, s_last_tx, t);
+    Py_DECREF(t);
+    if (bad < 0) return -1;
+    PyObject *st = PyObject_GetAttr(me, s_stats);
+    if (st == NULL) return -1;
+    bad = add_count(st, s_writes, 1);
+    Py_DECREF(st);
+    return bad;
+}
+
+static int in_waiting(PyObject *ser, Py_ssize_t *n) {
+    PyObject *v = PyObject_GetAttr(ser, s_in_waiting);
+    if (v == NULL) return -1;
+    *n = PyLong_AsSsize_t(v);
+    Py_DECREF(v);
+    return (*n == -1 && PyErr_Occurred()) ? -1 : 0;
+}
+
+static PyObject *port_read(PyObject *ser, Py_ssize_t n) {
+    PyObject *k = PyLong_FromSsize_t(n);
+    if (k == NULL) return NULL;
+    PyObject *r = PyObject_CallMethodOneArg(ser, s_read_port, k);
+    Py_DECREF(k);
+    return r;
+}
+
+/* SerialDaq._read(block=True): what the port holds, or the first byte and what came with it;
+ * the count, the time of it. */
+static PyObject *link_read(Core *self, PyObject *ser) {
+    PyObject *me = (PyObject *)self, *data = NULL;
+    Py_ssize_t n;
+    if (in_waiting(ser, &n) < 0) goto port;
+    if (n) {
+        if ((data = port_read(ser, n)) == NULL) goto port;
+    } else {
+        if ((data = port_read(ser, 1)) == NULL) goto port;
+        if (in_waiting(ser, &n) < 0) goto port;
+        if (n) {
+            PyObject *more = port_read(ser, n);
+            if (more == NULL) goto port;
+            Py_SETREF(data, PyNumber_Add(data, more));
+            Py_DECREF(more);
+            if (data == NULL) goto port;
+        }
+    }
+    PyObject *st = PyObject_GetAttr(me, s_stats);
+    if (st == NULL) goto fail;
+    int bad = add_count(st, s_reads, 1);
+    Py_DECREF(st);
+    if (bad < 0) goto fail;
+    int got = PyObject_IsTrue(data);
+    if (got < 0) goto fail;
+    if (got) {
+        PyObject *t = PyObject_CallNoArgs(self->now);
+        if (t == NULL) goto fail;
+        self->t_read = PyFloat_AsDouble(t);
+        Py_DECREF(t);
+        if (self->t_read == -1.0 && PyErr_Occurred()) goto fail;
+    }
+    return data;
+port:
+    port_error(me, 0);
+fail:
+    Py_XDECREF(data);
+    return NULL;
+}
+
+/* SerialDaq._use_frames without a backlog to skip: the frames read become the ones the next
+ * samples come from. */
+static int use_frames(Core *self) {
+    PyObject *me = (PyObject *)self;
+    PyObject *frames = self->in_frames, *fresh = PyList_New(0);
+    if (fresh == NULL) return -1;
+    self->in_frames = fresh; /* frames: ours now */
+    Py_ssize_t nf = PyList_GET_SIZE(frames);
+    long long first0, n0, firstl, nl;
+    PyObject *b0 = PyList_GET_ITEM(frames, 0), *bl = PyList_GET_ITEM(frames, nf - 1);
+    if (!PyTuple_Check(b0) || PyTuple_GET_SIZE(b0) < 2 || !PyTuple_Check(bl) ||
+        PyTuple_GET_SIZE(bl) < 2) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: a frame is not (first, n, ...)");
+        goto fail;
+    }
+    if (as_ll(PyTuple_GET_ITEM(b0, 0), &first0) < 0 || as_ll(PyTuple_GET_ITEM(b0, 1), &n0) < 0 ||
+        as_ll(PyTuple_GET_ITEM(bl, 0), &firstl) < 0 || as_ll(PyTuple_GET_ITEM(bl, 1), &nl) < 0)
+        goto fail;
+    long long last = firstl + nl - 1, backlog = last - first0 - n0 + 1;
+    PyObject *st = PyObject_GetAttr(me, s_stats);
+    if (st == NULL) goto fail;
+    PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
+    long long cur;
+    int bad = mx == NULL || as_ll(mx, &cur) < 0;
+    Py_XDECREF(mx);
+    if (!bad && backlog > cur) {
+        PyObject *v = PyLong_FromLongLong(backlog);
+        bad = v == NULL || PyObject_SetAttr(st, s_max_backlog, v) < 0;
+        Py_XDECREF(v);
+    }
+    Py_DECREF(st);
+    if (bad) goto fail;
+    if (self->t_ref != NULL && self->t_ref != Py_None) {
+        self->ref = PyFloat_AsDouble(self->t_ref);
+    } else {
+        PyObject *t = PyObject_CallNoArgs(self->now);
+        if (t == NULL) goto fail;
+        self->ref = PyFloat_AsDouble(t);
+        Py_DECREF(t);
+    }
+    if (self->ref == -1.0 && PyErr_Occurred()) goto fail;
+    self->last = last;
+    Py_XSETREF(self->frames, frames);
+    frames = NULL;
+    if (self->k_off == NULL || self->k_off == Py_None) {
+        PyObject *nk = PyObject_GetAttr(me, s_next_k);
+        long long next_k;
+        bad = nk == NULL || as_ll(nk, &next_k) < 0;
+        Py_XDECREF(nk);
+        if (bad) return -1;
+        PyObject *off = PyLong_FromLongLong(next_k - first0);
+        if (off == NULL) return -1;
+        Py_XSETREF(self->k_off, off);
+    }
+    if (self->progress_pending) {
+        PyObject *r = PyObject_CallMethodNoArgs(me, s_flush);
+        if (r == NULL) return -1;
+        Py_DECREF(r);
+    }
+    return 0;
+fail:
+    Py_XDECREF(frames);
+    return -1;
+}
+
+/* SerialDaq._refill's steady state, the same steps in the same order: connected, nothing
+ * fatal, no command awaiting its ACK, no fault; one run of queued outputs, nothing read ahead,
+ * no backlog to skip.  Then: the clock read (_now), the OUTPUT frame and its write (_write:
+ * Python, which maps the port's errors), the blocking read (_read), the DATA frame taken
+ * (_take, or the decoder: _feed), a wait for more (_await_frames) when none came, and the
+ * frames put to use (_use_frames).  False, with nothing done, anywhere else: the Python
+ * refill then runs. */
+static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
+    PyObject *me = (PyObject *)self;
+    if (!self->connected || self->q_n <= 0 || self->skip_backlog || self->q_runs == NULL ||
+        !PyList_CheckExact(self->q_runs) || PyList_GET_SIZE(self->q_runs) != 0 ||
+        self->in_frames == NULL || !PyList_CheckExact(self->in_frames) ||
+        PyList_GET_SIZE(self->in_frames) != 0)
+        Py_RETURN_FALSE;
+    int ok = attr_none(me, s_fatal);
+    if (ok <= 0) return ok < 0 ? NULL : Py_NewRef(Py_False);
+    ok = attr_none(me, s_fault);
+    if (ok <= 0) return ok < 0 ? NULL : Py_NewRef(Py_False);
+    int busy = attr_true(me, s_pending);
+    if (busy != 0) return busy < 0 ? NULL : Py_NewRef(Py_False);
+    PyObject *ser = PyObject_GetAttr(me, s_ser);
+    if (ser == NULL) return NULL;
+    if (ser == Py_None) {
+        Py_DECREF(ser);
+        Py_RETURN_FALSE;
+    }
+    PyObject *now = PyObject_CallNoArgs(self->now);
+    if (now == NULL) {
+        Py_DECREF(ser);
+        return NULL;
+    }
+    PyObject *result = NULL, *data = NULL, *st = NULL, *seq_obj = NULL;
+    /* flush: the steady state's one OUTPUT frame */
+    long long seq, n = self->q_n;
+    seq_obj = PyObject_GetAttr(me, s_tx_seq);
+    if (seq_obj == NULL || as_ll(seq_obj, &seq) < 0) goto done;
+    Py_SETREF(seq_obj, PyLong_FromLongLong((seq + 1) & 0xFFFF));
+    if (seq_obj == NULL || PyObject_SetAttr(me, s_tx_seq, seq_obj) < 0) goto done;
+    data = output_frame(self, seq, self->q_first, n);
+    if (data == NULL) goto done;
+    st = PyObject_GetAttr(me, s_stats);
+    if (st == NULL || add_count(st, s_output_frames, 1) < 0 || add_count(st, s_outputs_sent, n) < 0)
+        goto done;
+    self->q_n = 0;
+    self->progress_pending = 0;
+    if (link_write(self, ser, data) < 0) goto done;
+    /* the blocking read, and its DATA frame */
+    Py_SETREF(data, link_read(self, ser));
+    if (data == NULL) goto done;
+    if (PyBytes_Check(data) && PyBytes_GET_SIZE(data) > 0) {
+        PyObject *took = Core_take(self, data);
+        if (took == NULL) {
+            if (!PyErr_ExceptionMatches(ProtocolError)) goto done;
+            PyErr_Clear();
+            PyObject *dec = PyObject_GetAttr(me, s_decoder), *dst = NULL;
+            if (dec != NULL) dst = PyObject_GetAttr(dec, s_stats);
+            int bad = dst == NULL ? -1 : add_count(dst, s_malformed, 1);
+            Py_XDECREF(dst);
+            Py_XDECREF(dec);
+            if (bad < 0) goto done;
+        } else {
+            int whole = took == Py_True;
+            Py_DECREF(took);
+            if (!whole && call_method1(me, s_feed, data) < 0) goto done;
+        }
+    }
+    if (self->in_frames == NULL || !PyList_Check(self->in_frames) ||
+        PyList_GET_SIZE(self->in_frames) == 0) {
+        if (call_method1(me, s_await_frames, now) < 0) goto done;
+    }
+    if (self->skip_backlog) { /* a gap the read reported: the backlog's rules, in Python */
+        PyObject *r = PyObject_CallMethodNoArgs(me, s_use_frames);
+        if (r == NULL) goto done;
+        Py_DECREF(r);
+    } else if (use_frames(self) < 0) {
+        goto done;
+    }
+    self->steady_refills++;
+    result = Py_NewRef(Py_True);
+done:
+    Py_XDECREF(seq_obj);
+    Py_XDECREF(st);
+    Py_XDECREF(data);
+    Py_DECREF(now);
+    Py_DECREF(ser);
+    return result;
+}
+
 /* ------------------------------------------------------------------ the type */
 static int Core_traverse(Core *self, visitproc visit, void *arg) {
     Py_VISIT(self->codes);
@@ -556,6 +829,7 @@ static PyMemberDef Core_members[] = {
     M("_t_ref", T_OBJECT_EX, t_ref),
     M("device_flags", T_LONGLONG, device_flags),
     M("delay_samples", T_LONGLONG, delay_samples),
+    M("_steady_refills", T_LONGLONG, steady_refills),
     M("armed", T_BOOL, armed),
     M("_arm_confirmed", T_BOOL, arm_confirmed),
     M("_measuring", T_BOOL, measuring),
@@ -584,6 +858,8 @@ static PyMethodDef Core_methods[] = {
     {"_on_data", (PyCFunction)Core_on_data, METH_O, "Take a checked raw DATA frame."},
     {"_take", (PyCFunction)Core_take, METH_O,
      "Take a read that is one whole DATA frame (True), or leave it to the decoder (False)."},
+    {"_refill_steady", (PyCFunction)Core_refill_steady, METH_NOARGS,
+     "The refill's steady state in one call (True), or nothing done (False)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -771,6 +1047,14 @@ PyMODINIT_FUNC PyInit__daqcore(void) {
         {&s_clamped_output_frames, "clamped_output_frames"},
         {&s_tx_overrun_frames, "tx_overrun_frames"},
         {&s_delay_mismatch_frames, "delay_mismatch_frames"},
+        {&s_fatal, "_fatal"}, {&s_fault, "_fault"}, {&s_pending, "_pending"},
+        {&s_tx_seq, "_tx_seq"}, {&s_output_frames, "output_frames"},
+        {&s_outputs_sent, "outputs_sent"}, {&s_feed, "_feed"},
+        {&s_await_frames, "_await_frames"}, {&s_use_frames, "_use_frames"},
+        {&s_malformed, "malformed"}, {&s_ser, "_ser"}, {&s_write_port, "write"},
+        {&s_read_port, "read"}, {&s_in_waiting, "in_waiting"}, {&s_last_tx, "_last_tx"},
+        {&s_writes, "writes"}, {&s_reads, "reads"}, {&s_max_backlog, "max_backlog_samples"},
+        {&s_next_k, "_next_k"}, {&s_flush, "flush"},
     };
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         if (intern(names[i].slot, names[i].name) < 0) return NULL;

@@ -282,15 +282,23 @@ class _SerialDaqLink:
         self._reset_stream()
         raise DriverError(f"DAQ link lost ({exc}); HV forced off, reconnecting") from None
 
+    def _port_error(self, exc: BaseException, writing: bool) -> None:
+        """The port's error ``exc`` raised as the driver's (a write that timed out; anything
+        else of the port's: the link is lost, ``_lost``); returns when it is not the port's
+        (the caller raises it on)."""
+        if writing and isinstance(exc, serial.SerialTimeoutException):
+            raise DriverError("DAQ write timed out (the device does not read)") from None
+        if isinstance(exc, (serial.SerialException, OSError)):
+            self._lost(exc)
+
     def _write(self, data: bytes) -> None:
         if self._ser is None:
             raise DriverError("DAQ is not connected")
         try:
             self._ser.write(data)
-        except serial.SerialTimeoutException:
-            raise DriverError("DAQ write timed out (the device does not read)") from None
-        except (serial.SerialException, OSError) as exc:
-            self._lost(exc)
+        except Exception as exc:
+            self._port_error(exc, True)
+            raise
         self._last_tx = self._now()
         self.stats.writes += 1
 
@@ -309,8 +317,9 @@ class _SerialDaqLink:
                 n = ser.in_waiting
                 if n:
                     data += ser.read(n)
-        except (serial.SerialException, OSError) as exc:
-            self._lost(exc)
+        except Exception as exc:
+            self._port_error(exc, False)
+            raise
         self.stats.reads += 1
         if data:
             self._t_read = self._now()
@@ -335,6 +344,10 @@ class _SerialDaqLink:
         except dp.ProtocolError:
             self.decoder.stats.malformed += 1
             return
+        self._feed(data)
+
+    def _feed(self, data: bytes) -> None:
+        """A read that is not one whole DATA frame, through the decoder."""
         for raw in self.decoder.feed_raw(data):
             try:
                 if raw[1] == _T_DATA and len(raw) >= _DATA_MIN:
@@ -675,6 +688,11 @@ class _SerialDaqLink:
         return self.info is not None
 
     def _refill(self) -> None:
+        """The next DATA frames into ``_frames`` (blocking until one has come), the queued
+        outputs sent first.  The core may do the steady state at once (``_refill_steady``: the
+        C core's is this method's steady path in one call; the Python core has none)."""
+        if self._refill_steady():
+            return
         if self._fatal is not None:
             raise self._fatal
         if not self.connected:
@@ -696,6 +714,10 @@ class _SerialDaqLink:
             self._pump(block=True)
             if not self._in_frames:
                 self._await_frames(now)
+        self._use_frames()
+
+    def _use_frames(self) -> None:
+        """The frames the refill read become the ones the next samples come from."""
         frames = self._in_frames
         self._in_frames = []
         if self._skip_backlog:

@@ -162,6 +162,11 @@ class PyCore:
         self._q_first = tag
         self._q_n = 1
 
+    def _refill_steady(self) -> bool:
+        """The C core does the refill's steady state in one call; here the refill's Python is
+        the whole path (and the reference the C core's is compared with): nothing done."""
+        return False
+
     def _output_frame(self, seq: int, first: int, n: int) -> bytes:
         """The wire bytes of the OUTPUT frame tagged ``first`` of the ``n`` codes queued in
         ``_obuf``."""

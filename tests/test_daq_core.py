@@ -11,6 +11,7 @@ import random
 import struct
 
 import pytest
+import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -103,7 +104,8 @@ def run(cls: type, seed: int, block: int, ticks: int = 1500) -> dict:
     d.flush()
     frames = [(f.type, f.seq, f.idx, f.n, f.flags, f.payload) for f in fw.host_frames]
     return {"trace": trace, "stats": d.stats.as_dict(), "decoder": vars(d.decoder.stats).copy(),
-            "frames": frames, "clamped": amp.clamped, "slewed": amp.slewed}
+            "frames": frames, "clamped": amp.clamped, "slewed": amp.slewed,
+            "steady_refills": getattr(d, "_steady_refills", 0)}
 
 
 def _same(a: dict, b: dict) -> None:
@@ -133,6 +135,73 @@ def test_the_c_core_does_what_the_python_core_does(block, seed):
     assert py["clamped"] > 0 and py["slewed"] > 0
     outputs = [f for f in py["frames"] if f[0] == dp.FrameType.OUTPUT]
     assert len({f[3] for f in outputs}) > 1  # runs of several lengths
+    # the C core's steady refill (one call) did some of the refills, its Python refill the
+    # others (read ahead, runs of outputs, faults); the Python core has none
+    assert py["steady_refills"] == 0 and c["steady_refills"] >= 0.1 * 1500 / block
+
+
+def _steady(core: str) -> tuple:
+    """A driver in the steady state (an output queued every tick), its clock, amplifier and
+    firmware; the C core's steady refill in use."""
+    d, fw = _connected(CORES[core], 4, delay=2)
+    clock = daq.DeviceClock(d)
+    amp = AMPS[CORES[core]](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
+    clock.wait()
+    amp.enable()
+    for _ in range(40):
+        clock.wait()
+        amp.write_voltage(10.0)
+    assert getattr(d, "_steady_refills", 1) > 0
+    return d, clock, amp, fw
+
+
+class _PortFault(Exception):
+    """Not the port's: raised on as it is."""
+
+
+@pytest.mark.parametrize("core", sorted(CORES))
+@pytest.mark.parametrize(("op", "exc", "match"), [
+    ("write", serial.SerialTimeoutException("Write timeout"), "write timed out"),
+    ("write", OSError(5, "Input/output error"), "link lost.*HV forced off"),
+    ("read", serial.SerialException("device reports readiness to read but returned no data"),
+     "link lost.*HV forced off"),
+    ("read", OSError(5, "Input/output error"), "link lost.*HV forced off"),
+    ("read", _PortFault("a bug"), "a bug"),
+    ("write", _PortFault("a bug"), "a bug"),
+])
+def test_a_port_error_in_the_steady_refill_is_the_drivers(core, op, exc, match):
+    """The port's errors in the middle of the steady state come out as the Python refill's:
+    a write timeout, the link lost (HV forced off on this side, a reconnect due), anything
+    else raised on as it is."""
+    d, clock, amp, fw = _steady(core)
+    port = d._ser
+
+    def broken(*_a, **_k):
+        raise exc
+
+    setattr(port, op, broken)
+    with pytest.raises(type(exc) if isinstance(exc, _PortFault) else DriverError, match=match):
+        for _ in range(8):
+            clock.wait()
+            amp.write_voltage(10.0)
+    lost = "link lost" in match
+    assert d.stats.disconnects == (1 if lost else 0)
+    assert d.connected is not lost and (not amp.enabled if lost else True)
+
+
+@pytest.mark.parametrize("core", sorted(CORES))
+def test_a_discard_in_the_steady_state_reports_progress_at_once(core):
+    """Samples dropped while steady (a re-arm discards the buffer) are reported to the device
+    at the next refill: a progress frame follows, as the Python refill sends it."""
+    d, clock, amp, fw = _steady(core)
+    d._discard_buffer()
+    assert d._progress_pending
+    n0 = len(fw.host_frames)
+    for _ in range(8):
+        clock.wait()
+        amp.write_voltage(10.0)
+    assert not d._progress_pending
+    assert len(fw.host_frames) > n0
 
 
 @pytest.mark.parametrize("core", sorted(CORES))
