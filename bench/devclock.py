@@ -282,10 +282,12 @@ def frozen_gc():
         gc.unfreeze()
 
 
-def run_stamped(engine: Any, n: int) -> np.ndarray:
+def run_stamped(engine: Any, n: int, held: list[int] | None = None) -> np.ndarray:
     """Run ``n`` ticks with a time stamp at every entry of the clock's ``wait``; returns the n
     whole-tick durations in ns (stamp i+1 - stamp i).  The collector is frozen and off, as in
-    the daemon."""
+    the daemon.  ``held``: gets the memory blocks allocated and still held after the run
+    (``sys.getallocatedblocks``: the stamps, the telemetry blocks, and whatever the rig
+    kept)."""
     rig = engine.rig
     inner = rig.clock.wait
     stamps = [0] * (n + 1)
@@ -306,8 +308,11 @@ def run_stamped(engine: Any, n: int) -> np.ndarray:
     engine.rig = Rig(Stamped(), rig.readout, rig.amplifier, rig.interferometer, name=rig.name)
     try:
         with frozen_gc():
+            blocks = sys.getallocatedblocks()
             engine.run(n)
             stamps[n] = now()
+            if held is not None:
+                held.append(sys.getallocatedblocks() - blocks)
     finally:
         engine.rig = rig
     return np.diff(np.array(stamps, dtype=np.int64))
@@ -333,9 +338,12 @@ def bench_null(cfg: Config, n: int, blocks: tuple[int, ...] = (1, 4, 20)) -> dic
     b = gripping(cfg)
     eng = b.engine
     eng.rig = null_rig(b.rig.readout.read_vout())
+    held: list[int] = []
     run_stamped(eng, n // 10)
-    ns = run_stamped(eng, n)
-    out = {"tick": figures(ns), "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks}}
+    ns = run_stamped(eng, n, held)
+    run_stamped(eng, n // 10, held)  # held again: the growth of a tenth as many ticks
+    out = {"tick": figures(ns), "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks},
+           "held_blocks": held}
     assert eng.sup.state == State.GRIP
     return out
 
@@ -358,15 +366,17 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None,
     eng.rig = rig
     eng.sup.amp = rig.amplifier
     rig.amplifier.enable()
+    held: list[int] = []
     run_stamped(eng, n // 10)  # warm; the ARM acknowledged
     phase = (block - daq._j - 1) % block if hasattr(daq, "_j") else (block - daq._i - 1) % block
-    ns = run_stamped(eng, n)
+    ns = run_stamped(eng, n, held)
+    run_stamped(eng, n // 10, held)  # held again: the growth of a tenth as many ticks
     st = daq.stats
     assert eng.sup.state == State.GRIP, (State(eng.sup.state).name, eng.sup.fault.name)
     assert eng.driver_errors == 0 and st.lost_samples == 0
     return {"block": block, "tick": figures(ns), "block_tick": figures(per_block(ns, block, phase)),
             "output_frames": st.output_frames, "late_ticks": eng.late_ticks,
-            "armed": daq.armed, "crc_errors": st.crc_errors}
+            "armed": daq.armed, "crc_errors": st.crc_errors, "held_blocks": held}
 
 
 def baseline_daq(rev: str = BASELINE_REV) -> Any | None:

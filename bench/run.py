@@ -687,6 +687,26 @@ def _causes_table(daemons: dict, floors: dict) -> list[str]:
     return L
 
 
+def _held_memory(h0: dict) -> list[str]:
+    """What the bench path holds beyond the null rig after a short and a long run."""
+    null = h0["null"].get("held_blocks")
+    held = {blk: h0["scripted"][blk].get("held_blocks") for blk in h0["blocks"]}
+    if not isinstance(null, list) or not all(isinstance(v, list) for v in held.values()):
+        return []
+    extra = {blk: (v[0] - null[0], v[1] - null[1]) for blk, v in held.items()}
+    # growth: the long run holding more than the short one by more than a few objects
+    growth = any(long_ - short > 16 for long_, short in extra.values())
+    return ["", "Memory held after a run, beyond the null rig's (`sys.getallocatedblocks()` "
+            "after less before, collector off; the time stamps and the telemetry blocks are "
+            "held on both sides), after the measured run and after one a tenth as long: "
+            + ", ".join(f"{a:+,} and {b:+,} blocks at {blk}-sample blocks"
+                        for blk, (a, b) in extra.items()) + ". "
+            + ("The longer run holds more: the driver's memory grows." if growth else
+               "About the same after either: the driver holds a few objects of its state, and "
+               "what it allocates per block (a DATA frame's tuple and bytes, the OUTPUT frame's "
+               "bytes) and per tick (its floats) is freed again.")]
+
+
 def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
     """(h): the bench path's section."""
     nt = h0["null"]["tick"]
@@ -731,6 +751,7 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
                  f"{sp(sprd, f'h_{blk}_ratio_p99_s', 1)}× | "
                  f"{sp(sprd, f'h_{blk}_tickratio_p50_s', 1)}× / "
                  f"{sp(sprd, f'h_{blk}_tickratio_p99_s', 1)}× |")
+    L += _held_memory(h0)
     if h0.get("python_core"):
         L += [
             "",
@@ -836,7 +857,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
          f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms; "
          f"the same on another CPU while the bare 20 kHz loop holds the loop's: "
          f"{(floors.get('rtt_beside_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} ms; "
-         f"beside a bare loop that holds as much of its CPU as the daemon's loop: "
+         f"beside a bare loop spinning to hold about as much of its CPU as the daemon's loop "
+         f"({_pct((floors.get('rtt_beside_busy_loop') or {}).get('loop_cpu_pct'))}; the "
+         f"daemon's {_pct((host_load.get('d_kernel') or {}).get('cpu_pct'))}): "
          f"{(floors.get('rtt_beside_busy_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} "
          "ms)", "≤ 2 ms", rtt_p99_all <= 2e-3),
         ("Telemetry samples lost, all four daemon runs", f"{lost_all}", "0", lost_all == 0),
@@ -984,12 +1007,18 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
             dk = (daemons.get("host_loaded") or {}).get("d_kernel") or {}
             L += ["", "The clients get what the loop's CPU leaves them: the same again beside a "
                   "bare loop that spins longer (spin margin "
-                  f"{bb['spin_margin_s'] * US:.1f} µs, chosen from the sweep below to hold as "
-                  f"much of its CPU as the loaded host-clock daemon's loop did): it used "
-                  f"{_pct(bb.get('loop_cpu_pct'))} (the daemon's loop: "
+                  f"{bb['spin_margin_s'] * US:.1f} µs, chosen from the sweep below to hold "
+                  f"about as much of its CPU as the loaded host-clock daemon's loop did): it "
+                  f"used {_pct(bb.get('loop_cpu_pct'))} (the daemon's loop: "
                   f"{_pct(dk.get('cpu_pct'))}), and the round trip was p50 / p99 / max "
                   f"{bb['p50_s'] * 1e3:.3f} / {bb['p99_s'] * 1e3:.3f} / "
-                  f"{bb['max_s'] * 1e3:.2f} ms."]
+                  f"{bb['max_s'] * 1e3:.2f} ms. This is not a floor the daemon must stay above: "
+                  "how the loop holds its CPU counts as well as how much (the bare loop spins in "
+                  "every period, the daemon's loop leaves gaps of its sleeps), and from run to "
+                  "run this figure has swung by more than ten times; it shows that the round "
+                  "trip on the host clock is set by the CPU the loop takes, not by the daemon's "
+                  "request path (on the device clock, with less of the CPU taken, the same "
+                  "requests come back near the floors above)."]
     elif rf:
         L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
