@@ -1005,6 +1005,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         bb = floors.get("rtt_beside_busy_loop") or {}
         if "p50_s" in bb:
             dk = (daemons.get("host_loaded") or {}).get("d_kernel") or {}
+            dev = daemons.get("device_loaded") or {}
+            dev_cpu = _pct((dev.get("d_kernel") or {}).get("cpu_pct"))
+            dev_rtt = dev.get("e_rtt_p99_s", float("nan")) * 1e3
             L += ["", "The clients get what the loop's CPU leaves them: the same again beside a "
                   "bare loop that spins longer (spin margin "
                   f"{bb['spin_margin_s'] * US:.1f} µs, chosen from the sweep below to hold "
@@ -1014,11 +1017,9 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
                   f"{bb['p50_s'] * 1e3:.3f} / {bb['p99_s'] * 1e3:.3f} / "
                   f"{bb['max_s'] * 1e3:.2f} ms. This is not a floor the daemon must stay above: "
                   "how the loop holds its CPU counts as well as how much (the bare loop spins in "
-                  "every period, the daemon's loop leaves gaps of its sleeps), and from run to "
-                  "run this figure has swung by more than ten times; it shows that the round "
-                  "trip on the host clock is set by the CPU the loop takes, not by the daemon's "
-                  "request path (on the device clock, with less of the CPU taken, the same "
-                  "requests come back near the floors above)."]
+                  "every period, the daemon's loop leaves the gaps of its sleeps). The same "
+                  f"daemon on the device clock, its loop taking {dev_cpu} of the CPU, answered "
+                  f"the same requests with a round trip p99 of {dev_rtt:.3f} ms."]
     elif rf:
         L += ["", f"The round trip's floor: {rf.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
