@@ -551,6 +551,7 @@ def machine() -> dict:
         "python": platform.python_version(), "numpy": np.__version__,
         "cobs_codec": __import__("gripperd.drivers.cobs", fromlist=["CODEC"]).CODEC,
         "daq_core": __import__("gripperd.drivers.daq_core", fromlist=["CORE"]).CORE,
+        "grip_core": gripstep.CORE,
         "load_avg": os.getloadavg(), "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "loop_config": {"spin_margin_s": sim.loop.spin_margin_s,
                         "poll_every_ticks": sim.api.poll_every_ticks,
@@ -884,7 +885,8 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         f"Linux {m['kernel']} ({'PREEMPT_RT' if m['preempt_rt'] else 'not PREEMPT_RT'}; "
         f"{m['kernel_version']}), RT bandwidth {rtb['sched_rt_runtime_us']} of "
         f"{rtb['sched_rt_period_us']} µs, Python {m['python']}, numpy {m['numpy']}, COBS codec "
-        f"{m['cobs_codec']}, DAQ driver core {m.get('daq_core', 'python')}; "
+        f"{m['cobs_codec']}, DAQ driver core {m.get('daq_core', 'python')}, GRIP step "
+        f"{m.get('grip_core', 'python')}; "
         f"load average at start {m['load_avg'][0]:.2f} / "
         f"{m['load_avg'][1]:.2f} / {m['load_avg'][2]:.2f}; {m['date']}; `make bench` took "
         f"{wall_s / 60:.1f} min.",
