@@ -174,8 +174,8 @@ static inline double item(PyObject *list, Py_ssize_t i) {
     return PyFloat_CheckExact(o) ? PyFloat_AS_DOUBLE(o) : PyFloat_AsDouble(o);
 }
 
-static inline int set_item(PyObject *list, Py_ssize_t i, double v) {
-    PyObject *o = PyFloat_FromDouble(v);
+/* list[i] = o (a new reference, or NULL: -1, the error set) */
+static inline int replace_item(PyObject *list, Py_ssize_t i, PyObject *o) {
     if (o == NULL)
         return -1;
     PyObject *old = PyList_GET_ITEM(list, i);
@@ -184,17 +184,15 @@ static inline int set_item(PyObject *list, Py_ssize_t i, double v) {
     return 0;
 }
 
+static inline int set_item(PyObject *list, Py_ssize_t i, double v) {
+    return replace_item(list, i, PyFloat_FromDouble(v));
+}
+
 static inline int bump(PyObject *list, Py_ssize_t i) {
     long long c = PyLong_AsLongLong(PyList_GET_ITEM(list, i));
     if (c == -1 && PyErr_Occurred())
         return -1;
-    PyObject *o = PyLong_FromLongLong(c + 1);
-    if (o == NULL)
-        return -1;
-    PyObject *old = PyList_GET_ITEM(list, i);
-    PyList_SET_ITEM(list, i, o);
-    Py_DECREF(old);
-    return 0;
+    return replace_item(list, i, PyLong_FromLongLong(c + 1));
 }
 
 /* sum of c[j] x[j] over the nonzero c[j], from the left, as tickcode.dot writes it */

@@ -83,30 +83,27 @@ def test_each_late_tick_is_put_down_to_its_cause():
     assert (causes["work"], causes["carried"], causes["sleep"], causes["spin"]) == (1, 0, 0, 0)
     # the work before that late tick: 130 us and the clock reads between (1 us each)
     assert 130e-6 <= causes["work_before"]["max_s"] <= 133e-6
-    for _ in range(3):  # back on time
+
+    def woken_late(by_ns: int) -> int:
+        """Back on time, then a tick whose sleep returns ``by_ns`` past its deadline and the
+        tick after it, 5 us of work later; the late ticks among them."""
+        n = 0
+        for _ in range(3):
+            c.wait()
+            n += tick_was_late()
+        ft.overshoot = by_ns + 15_000  # the sleep ends at the deadline less the margin
         c.wait()
-        late += tick_was_late()
-    # the sleep: the thread woken 80 us past its deadline; the next tick, after 5 us of work,
-    # starts 35 us past its own: on time
-    ft.overshoot = 80_000 + 15_000
-    c.wait()
-    late += tick_was_late()
-    ft.overshoot = 2000
-    ft.t += 5_000
-    c.wait()
-    late += tick_was_late()
+        n += tick_was_late()
+        ft.overshoot = 2000
+        ft.t += 5_000
+        c.wait()
+        return n + tick_was_late()
+
+    # woken 80 us past: the next tick starts 35 us past its own deadline, on time
+    late += woken_late(80_000)
     assert c.late_causes()["sleep"] == 1 and late == 2
-    for _ in range(3):  # back on time
-        c.wait()
-        late += tick_was_late()
-    # woken 130 us past: the next tick, 5 us of work later, begins 85 us past its deadline
-    ft.overshoot = 130_000 + 15_000
-    c.wait()
-    late += tick_was_late()
-    ft.overshoot = 2000
-    ft.t += 5_000
-    c.wait()
-    late += tick_was_late()
+    # woken 130 us past: the next tick begins 85 us past its deadline, late too (carried)
+    late += woken_late(130_000)
     assert c.late_causes()["sleep"] == 2 and c.late_causes()["carried"] == 1 and late == 4
     for _ in range(3):  # back on time
         c.wait()
