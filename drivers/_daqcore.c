@@ -595,7 +595,12 @@ fail:
  * samples come from. */
 static int use_frames(Core *self) {
     PyObject *me = (PyObject *)self;
-    PyObject *frames = self->in_frames, *fresh = PyList_New(0);
+    PyObject *frames = self->in_frames;
+    if (frames == NULL || !PyList_Check(frames) || PyList_GET_SIZE(frames) == 0) {
+        PyErr_SetString(PyExc_RuntimeError, "DAQ core: the refill read no frame");
+        return -1;
+    }
+    PyObject *fresh = PyList_New(0);
     if (fresh == NULL) return -1;
     self->in_frames = fresh; /* frames: ours now */
     Py_ssize_t nf = PyList_GET_SIZE(frames);
