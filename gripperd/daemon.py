@@ -783,8 +783,8 @@ class Daemon:
             # waited for the slack, the runs it was forced into
             "housekeeping_steps": {name: st.summary() for name, st in self.steps.items()},
             "housekeeping_overrun": self.overrun.cached_summary(),
-            # the host clock's late ticks by cause: the work before ran long, the sleep woke
-            # late, the spin was held (clocks.HostClock)
+            # the host clock's late ticks by cause: the work before ran long, a late tick
+            # carried over, the sleep woke late, the spin was held (clocks.HostClock)
             "late_causes": self.clock.late_causes(cached=True) if self.clock is not None else None,
         }
 
