@@ -448,6 +448,13 @@ def busy_margin(floors: dict, cpu_pct: float | None) -> float | None:
     return float(np.interp(cpu_pct, cpus, [m for m, _ in pts]))
 
 
+def _rtt_p99(f: dict | None) -> str:
+    """A round-trip floor's p99, or what became of it."""
+    if not f:
+        return "not measured"
+    return f"{f['p99_s'] * 1e3:.3f} ms" if "p99_s" in f else "failed (below)"
+
+
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{x:.0f} %"
 
@@ -855,14 +862,12 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
         ("Command round trip p99 under load (host; device)",
          f"{host_load['e_rtt_p99_s'] * 1e3:.3f}; "
          f"{daemons['device_loaded'].get('e_rtt_p99_s', float('nan')) * 1e3:.3f} ms (a server "
-         f"that answers at once, same load: {rtt_fl.get('p99_s', float('nan')) * 1e3:.3f} ms; "
-         f"the same on another CPU while the bare 20 kHz loop holds the loop's: "
-         f"{(floors.get('rtt_beside_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} ms; "
+         f"that answers at once, same load: {_rtt_p99(rtt_fl)}; the same on another CPU while "
+         f"the bare 20 kHz loop holds the loop's: {_rtt_p99(floors.get('rtt_beside_loop'))}; "
          f"beside a bare loop spinning to hold about as much of its CPU as the daemon's loop "
          f"({_pct((floors.get('rtt_beside_busy_loop') or {}).get('loop_cpu_pct'))}; the "
          f"daemon's {_pct((host_load.get('d_kernel') or {}).get('cpu_pct'))}): "
-         f"{(floors.get('rtt_beside_busy_loop') or {}).get('p99_s', float('nan')) * 1e3:.3f} "
-         "ms)", "≤ 2 ms", rtt_p99_all <= 2e-3),
+         f"{_rtt_p99(floors.get('rtt_beside_busy_loop'))})", "≤ 2 ms", rtt_p99_all <= 2e-3),
         ("Telemetry samples lost, all four daemon runs", f"{lost_all}", "0", lost_all == 0),
         ("Daemon RSS with mlockall in effect (host, idle)", f"{g1['VmRSS_kB'] / 1024:.1f} MiB "
          f"(locked resident {g1['Locked_kB'] / 1024:.1f} MiB)", "≤ 150 MiB",
@@ -995,7 +1000,10 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
               "CPU, libzmq's I/O threads at SCHED_FIFO 10 on the others): p50 / p99 / max "
               f"{rf['p50_s'] * 1e3:.3f} / {rf['p99_s'] * 1e3:.3f} / {rf['max_s'] * 1e3:.2f} ms. "
               "What is above it is the daemon's."]
-        rb = floors.get("rtt_beside_loop") or {}
+    elif rf:
+        L += ["", f"The round trip's floor, a server that answers at once: {rf.get('error')}"]
+    rb = floors.get("rtt_beside_loop") or {}
+    if rb:
         if "p50_s" in rb:
             L += ["", "The same with the bare paced loop (`gripperd latency-test`, the daemon's "
                   f"hardening) holding CPU {LOOP_CPU} as the daemon's loop does and the server "
@@ -1004,7 +1012,11 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
                   f"{rb['max_s'] * 1e3:.2f} ms: what the machine leaves the clients while one "
                   f"CPU runs a 20 kHz loop (that loop used {_pct(rb.get('loop_cpu_pct'))} of its "
                   "CPU)."]
-        bb = floors.get("rtt_beside_busy_loop") or {}
+        else:
+            L += ["", "The same beside the bare paced loop holding the loop's CPU: "
+                  f"{rb.get('error')}"]
+    bb = floors.get("rtt_beside_busy_loop") or {}
+    if bb:
         if "p50_s" in bb:
             dk = (daemons.get("host_loaded") or {}).get("d_kernel") or {}
             dev = daemons.get("device_loaded") or {}
@@ -1022,8 +1034,11 @@ def report(m: dict, runs: list[dict], sprd: dict, emu: dict, daemons: dict, floo
                   "every period, the daemon's loop leaves the gaps of its sleeps). The same "
                   f"daemon on the device clock, its loop taking {dev_cpu} of the CPU, answered "
                   f"the same requests with a round trip p99 of {dev_rtt:.3f} ms."]
-    elif rf:
-        L += ["", f"The round trip's floor: {rf.get('error')}"]
+        else:
+            margin = bb.get("spin_margin_s")
+            L += ["", "The same beside a bare loop spinning to hold about as much of its CPU as "
+                  "the loaded host-clock daemon's loop (spin margin "
+                  f"{'-' if margin is None else f'{margin * US:.1f}'} µs): {bb.get('error')}"]
     L += ["", "What the kernel counted for the loop thread during the measured window (the "
           "daemon's `d` window; the bare loop's middle half):", "",
           f"| run | involuntary / voluntary context switches | minor / major page faults | "
@@ -1118,15 +1133,17 @@ def main() -> int:
             daemons[key] = {"error": f"{type(exc).__name__}: {exc}"}
             log(f"  failed: {daemons[key]['error']}")
     log("(e) the round trip's floor: a server that answers at once, loaded ...")
-    try:
-        floors["rtt"] = rtt_floor(100 if quick else 1000)
-        floors["rtt_beside_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True)
-        busy = busy_margin(floors, (daemons["host_loaded"].get("d_kernel") or {}).get("cpu_pct"))
-        if busy is not None:
-            floors["rtt_beside_busy_loop"] = rtt_floor(100 if quick else 1000, beside_loop=True,
-                                                       spin_margin_s=busy)
-    except Exception as exc:
-        floors["rtt"] = {"error": f"{type(exc).__name__}: {exc}"}
+    busy = busy_margin(floors, (daemons["host_loaded"].get("d_kernel") or {}).get("cpu_pct"))
+    for key, kw in (("rtt", {}), ("rtt_beside_loop", {"beside_loop": True}),
+                    ("rtt_beside_busy_loop", {"beside_loop": True, "spin_margin_s": busy})):
+        if key == "rtt_beside_busy_loop" and busy is None:
+            continue
+        try:
+            floors[key] = rtt_floor(100 if quick else 1000, **kw)
+        except Exception as exc:  # reported in its place (a starved server times out)
+            floors[key] = {"error": f"{type(exc).__name__}: {exc}",
+                           "spin_margin_s": kw.get("spin_margin_s")}
+            log(f"  {key} failed: {floors[key]['error']}")
     wall = time.monotonic() - t_all
     if "error" in daemons["host_idle"] or "error" in daemons["host_loaded"]:
         print(json.dumps(daemons, indent=1, default=str))
