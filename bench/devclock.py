@@ -72,6 +72,12 @@ def scratch(prefix: str) -> Path:
     return Path(tempfile.mkdtemp(prefix=prefix, dir=_SCRATCH))
 
 
+def unscratched(text: str) -> str:
+    """``text`` with this process's scratch directory written as ``<scratch>`` (a report names
+    no path of the machine it ran on)."""
+    return text if _SCRATCH is None else text.replace(str(_SCRATCH), "<scratch>")
+
+
 # ----------------------------------------------------------------------------- the scripted link
 class ScriptedLink:
     """A DAQ as a pyserial port, in-process: commands answered, DATA frames pre-encoded."""
@@ -490,7 +496,8 @@ def bench_all(n: int, blocks: tuple[int, ...] = (1, 4, 20), emu_n: int | None = 
         try:
             out["emulator"][blk] = bench_emulator(emu_n or n // 4, blk)
         except Exception as exc:  # reported, not fatal: the emulator is someone else's moving part
-            out["emulator"][blk] = {"block": blk, "error": f"{type(exc).__name__}: {exc}"}
+            out["emulator"][blk] = {"block": blk,
+                                     "error": unscratched(f"{type(exc).__name__}: {exc}")}
     out["baseline_rev"] = BASELINE_REV if base is not None else None
     out["core"] = daq_core.CORE
     return out

@@ -502,7 +502,7 @@ def short_run(n: int, dev_n: int) -> dict:
         h = devclock.bench_all(dev_n, emu_n=0, log=log) if dev_n else {}
     except Exception as exc:  # reported: the device-clock path is someone else's moving part
         log(f"  failed: {type(exc).__name__}: {exc}")
-        h = {"error": f"{type(exc).__name__}: {exc}"}
+        h = {"error": devclock.unscratched(f"{type(exc).__name__}: {exc}")}
     return {"a": a, "a_offset_free": af, "b": b, "c": c, "c_tick": cn, "h": h}
 
 
@@ -1107,7 +1107,7 @@ def main() -> int:
         try:
             emu[blk] = devclock.bench_emulator(2_000 if quick else 20_000, blk)
         except Exception as exc:  # reported: the emulator is someone else's moving part
-            emu[blk] = {"error": f"{type(exc).__name__}: {exc}"}
+            emu[blk] = {"error": devclock.unscratched(f"{type(exc).__name__}: {exc}")}
     floor_s = 3.0 if quick else 8.0
     floors = {}
     margin0 = m["loop_config"]["spin_margin_s"]
@@ -1130,7 +1130,7 @@ def main() -> int:
             daemons[key] = bench_daemon(q, t, 100 if quick else 1000, clock=clock,
                                         loaded=loaded)
         except Exception as exc:
-            daemons[key] = {"error": f"{type(exc).__name__}: {exc}"}
+            daemons[key] = {"error": devclock.unscratched(f"{type(exc).__name__}: {exc}")}
             log(f"  failed: {daemons[key]['error']}")
     log("(e) the round trip's floor: a server that answers at once, loaded ...")
     busy = busy_margin(floors, (daemons["host_loaded"].get("d_kernel") or {}).get("cpu_pct"))
@@ -1141,7 +1141,7 @@ def main() -> int:
         try:
             floors[key] = rtt_floor(100 if quick else 1000, **kw)
         except Exception as exc:  # reported in its place (a starved server times out)
-            floors[key] = {"error": f"{type(exc).__name__}: {exc}",
+            floors[key] = {"error": devclock.unscratched(f"{type(exc).__name__}: {exc}"),
                            "spin_margin_s": kw.get("spin_margin_s")}
             log(f"  {key} failed: {floors[key]['error']}")
     wall = time.monotonic() - t_all
