@@ -78,6 +78,7 @@ install-service:
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
+	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so
 
 # The DAQ firmware (firmware/, docs/firmware.md); a C compiler is required.
 # firmware-check: C unit tests, the same under ASan+UBSan, the decoder fuzz run, the host library
