@@ -4,6 +4,9 @@ safety counters), over the designs and input maps; bad lists refused, nothing ch
 
 import math
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -85,6 +88,20 @@ def test_the_build_under_test_is_the_one_asked_for():
         assert os.path.samefile(gripstep._gripcore.__file__, lib)
     assert ("python" if os.environ.get("GRIPPERD_GRIP_CORE") == "python"
                              else "c") == gripstep.CORE
+
+
+def test_the_environment_selects_the_generated_step():
+    """``GRIPPERD_GRIP_CORE=python``: the supervisor's step is the generated one."""
+    code = ("from gripperd import gripstep; from gripperd.harness import LockstepHarness; "
+            "from gripperd.config import load_config; "
+            "h = LockstepHarness.build(load_config('config/sim.toml'), 0); "
+            "print(gripstep.CORE, type(h.engine.sup._grip_step).__name__)")
+    env = {**os.environ, "GRIPPERD_GRIP_CORE": "python"}
+    env.pop("GRIPPERD_GRIP_CORE_LIB", None)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], timeout=120)
+    assert out.returncode == 0, out.stderr[-800:]
+    assert out.stdout.split() == ["python", "function"]
 
 
 def test_a_gain_switched_in_place_is_read_the_next_tick(paper_cfg):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from gripperd import studies
+from gripperd import gripstep, studies
 from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator, MatrixCompensator
 from gripperd.design import GAIN_ERROR_BOUNDS, design
@@ -17,9 +17,17 @@ def _with(cfg, **fields):
     return cfg.model_copy(update={"design": cfg.design.model_copy(update=fields)})
 
 
+@pytest.fixture(params=["python", "c"])
+def core(request):
+    """Each GRIP step: the generated one and the C one (gripperd/_gripcore.c)."""
+    if request.param == "c" and gripstep._gripcore is None:
+        pytest.skip("gripperd._gripcore not built")
+    return request.param
+
+
 @pytest.mark.parametrize(("kind", "offset_free"), [("static", False), ("quadratic", False),
                                                    ("none", False), ("static", True)])
-def test_fused_step_equals_composition(paper_cfg, kind, offset_free):
+def test_fused_step_equals_composition(paper_cfg, kind, offset_free, core):
     cfg = _with(paper_cfg, input_linearisation=kind)
     if offset_free:  # five states, the gain-error disturbance and its stages
         cfg = studies.offset_free(cfg)
@@ -27,7 +35,7 @@ def test_fused_step_equals_composition(paper_cfg, kind, offset_free):
     n = d.model.A.shape[0]
     imap = InputMap(cfg)
     fused_comp = LqgCompensator(d)
-    step, counts, _ = build_grip_step(fused_comp, imap, SafetyChain(200.0, 2.0))
+    step, counts, _ = build_grip_step(fused_comp, imap, SafetyChain(200.0, 2.0), core=core)
     ref = MatrixCompensator(d)
     if offset_free:  # the first, fastest stage of the disturbance's gains
         first = d.gain_schedules[d.nominal_schedule].stages[0]
@@ -59,9 +67,9 @@ def test_fused_step_equals_composition(paper_cfg, kind, offset_free):
         assert scaled > 1000 and 0 < bounded < scaled
 
 
-def test_nonfinite_returns_nan(paper_cfg):
+def test_nonfinite_returns_nan(paper_cfg, core):
     d = design(paper_cfg)
     step, _, _ = build_grip_step(LqgCompensator(d), InputMap(paper_cfg),
-                                 SafetyChain(200.0, 50.0))
+                                 SafetyChain(200.0, 50.0), core=core)
     assert math.isnan(step(float("nan"), 1e-5, 60.0))
     assert math.isnan(step(0.0, float("inf"), 60.0))

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gripperd import tickcode
+from gripperd import gripstep, tickcode
 from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator
 from gripperd.design import design
@@ -102,7 +102,8 @@ def test_the_fused_step_follows_the_plain_one(default_cfg, sim_design):
     imap = InputMap(default_cfg)
     fused, plain = LqgCompensator(d), LqgCompensator(d, plain=True)
     counts = [[0, 0], [0, 0]]
-    steps = [build_grip_step(c, imap, SafetyChain(200.0, 2.0), counts=n)[0]
+    # the generated steps (the C step's time update is the plain product for either)
+    steps = [build_grip_step(c, imap, SafetyChain(200.0, 2.0), counts=n, core="python")[0]
              for c, n in zip((fused, plain), counts, strict=True)]
     schedule = d.gain_schedules[d.nominal_schedule]
     rng = np.random.default_rng(5)
@@ -154,12 +155,16 @@ def test_a_grip_on_the_truth_plant_is_the_same_with_either_form(default_cfg, mon
     assert _compare(got, ref) <= 1e-12
 
 
-def test_the_fused_step_stores_the_posterior_when_it_returns_nan(default_cfg, sim_design):
+@pytest.mark.parametrize("core", ["python", "c"])
+def test_the_fused_step_stores_the_posterior_when_it_returns_nan(default_cfg, sim_design, core):
     """The posterior lives in locals; a non-finite control law leaves it in the state, as the
-    composition of update and predict does."""
+    composition of update and predict does (either core)."""
+    if core == "c" and gripstep._gripcore is None:
+        pytest.skip("gripperd._gripcore not built")
     d = sim_design
     comp = LqgCompensator(d)
-    step, _, _ = build_grip_step(comp, InputMap(default_cfg), SafetyChain(200.0, 50.0))
+    step, _, _ = build_grip_step(comp, InputMap(default_cfg), SafetyChain(200.0, 50.0),
+                                 core=core)
     ref = LqgCompensator(d)
     comp.reset(1.0)
     ref.reset(1.0)
