@@ -219,6 +219,8 @@ static PyObject *GripStep_step(GripStep *self, PyObject *const *args, Py_ssize_t
         return NULL;
     }
     double y = arg(args[0]), r = arg(args[1]), v_prev = arg(args[2]);
+    if (PyErr_Occurred()) /* a non-number, before anything else is read */
+        return NULL;
     const Py_ssize_t n = self->n;
     PyObject *s = self->s, *m = self->m, *g = self->g, *counts = self->counts;
     if (PyList_GET_SIZE(s) < n + 1 || PyList_GET_SIZE(m) < n || PyList_GET_SIZE(g) < 4
@@ -226,20 +228,26 @@ static PyObject *GripStep_step(GripStep *self, PyObject *const *args, Py_ssize_t
         PyErr_SetString(PyExc_ValueError, "the compensator's lists were shortened");
         return NULL;
     }
-    double x[MAX_STATES + 1];
-    for (Py_ssize_t i = 0; i < n; i++)
-        x[i] = item(s, i);
-    /* measurement update */
-    double e = y - dot(self->cy, x, n);
-    for (Py_ssize_t i = 0; i < n; i++)
-        x[i] = x[i] + item(m, i) * e;
+    double x[MAX_STATES + 1], mi[MAX_STATES];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if ((x[i] = item(s, i)) == -1.0 && PyErr_Occurred())
+            return NULL;
+        if ((mi[i] = item(m, i)) == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
     double up = 0.0, g3 = 0.0;
     if (self->gain_error) {
         up = item(g, 0);
+        if (up == -1.0 && PyErr_Occurred())
+            return NULL;
         g3 = item(g, 3);
+        if (g3 == -1.0 && PyErr_Occurred())
+            return NULL;
     }
-    if (PyErr_Occurred())
-        return NULL;
+    /* measurement update */
+    double e = y - dot(self->cy, x, n);
+    for (Py_ssize_t i = 0; i < n; i++)
+        x[i] = x[i] + mi[i] * e;
     double f = dot(self->cf, x, n);
     if (set_item(s, n, f))
         return NULL;

@@ -157,6 +157,12 @@ def test_bad_lists_are_refused_and_nothing_changes(paper_cfg):
         step(0.01, 10e-6, 60.0)
     comp.s[3] = float.fromhex(before[0][3])
     assert (_bits(comp.s), list(counts), _bits(comp.g[:1])) == before
+    gain = comp.m[2]
+    comp.m[2] = None  # a gain that is not a number
+    with pytest.raises(TypeError):
+        step(0.01, 10e-6, 60.0)
+    comp.m[2] = gain
+    assert (_bits(comp.s), list(counts), _bits(comp.g[:1])) == before
     with pytest.raises(TypeError):
         step(0.01, "r", 60.0)
     assert _bits(comp.s) == before[0]
