@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT))
 
 from gripperd import gripstep, studies  # noqa: E402
 from gripperd.actuation import InputMap  # noqa: E402
-from gripperd.client import Client, SequenceTracker, TelemetrySubscriber  # noqa: E402
+from gripperd.client import Client, DaemonError, SequenceTracker, TelemetrySubscriber  # noqa: E402
 from gripperd.clocks import Histogram  # noqa: E402
 from gripperd.compensator import LqgCompensator, MatrixCompensator  # noqa: E402
 from gripperd.config import load_config  # noqa: E402
@@ -312,7 +312,13 @@ def bench_daemon(quiet_s: float, total_s: float, round_trips: int, *, clock: str
                 while time.monotonic() < until:
                     take(0.05)
 
-            client.request("grip", force_N=10e-6)
+            try:
+                client.request("grip", force_N=10e-6)
+            except DaemonError as exc:  # say which fault held it (the emulator starved, say)
+                st = client.request("status")
+                raise RuntimeError(f"{exc}: FAULT {st['fault']} before the grip (state "
+                                   f"{st['state']}, {st['loop']['late_ticks']} late ticks)"
+                                   ) from None
             drain(time.monotonic() + 1.5)
             load = None
             if loaded:
