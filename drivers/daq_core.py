@@ -21,17 +21,15 @@ The state both share with drivers/daq.py lives under the same attribute names (`
 
 from __future__ import annotations
 
-import importlib.machinery
-import importlib.util
 import math
 import os
-import sys
 from typing import Any
 
 from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.cobs import COBS_ERRORS, cobs_decode_fast, crc16_mcrf4xx_ok
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
+from gripperd.drivers.extension import load_extension
 
 MAX_OUTPUTS_PER_FRAME = 200
 DRIFT_ALLOWANCE = 1e-3
@@ -314,20 +312,9 @@ class PyAmpCore:
 def _c_core() -> tuple[type, type] | None:
     """The C cores, when they are built and agree with the protocol's layout
     (``GRIPPERD_DAQ_CORE_LIB``: the extension from that file instead, e.g. a sanitizer build)."""
-    lib = os.environ.get("GRIPPERD_DAQ_CORE_LIB")
-    if lib:
-        name = "gripperd.drivers._daqcore"
-        spec = importlib.util.spec_from_loader(
-            name, importlib.machinery.ExtensionFileLoader(name, lib))
-        assert spec is not None
-        _daqcore = importlib.util.module_from_spec(spec)
-        sys.modules[name] = _daqcore
-        spec.loader.exec_module(_daqcore)  # type: ignore[union-attr]
-    else:
-        try:
-            from gripperd.drivers import _daqcore  # type: ignore[attr-defined]
-        except ImportError:
-            return None
+    _daqcore = load_extension("gripperd.drivers._daqcore", "GRIPPERD_DAQ_CORE_LIB")
+    if _daqcore is None:
+        return None
     layout = (_daqcore.OUTPUT_CODES_AT, _daqcore.DATA_CODES_AT, _daqcore.MAX_FRAME,
               _daqcore.MAX_OUTPUTS_PER_FRAME)
     if layout != (dp.OUTPUT_CODES_AT, dp.DATA_CODES_AT, dp.MAX_FRAME, MAX_OUTPUTS_PER_FRAME):

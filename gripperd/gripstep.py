@@ -16,14 +16,9 @@ and ``counts = [clamped, slewed]``.
 
 from __future__ import annotations
 
-import importlib
-import importlib.machinery
-import importlib.util
 import math
 import os
-import sys
 from collections.abc import Callable
-from types import ModuleType
 
 import numpy as np
 
@@ -31,6 +26,7 @@ from gripperd import tickcode
 from gripperd.actuation import InputMap
 from gripperd.compensator import LqgCompensator, gain_error_lines
 from gripperd.design import GAIN_ERROR_BOUNDS
+from gripperd.drivers.extension import load_extension
 from gripperd.safety import SafetyChain
 from gripperd.tickcode import lit as _lit
 
@@ -39,26 +35,7 @@ MAP_KINDS = {"none": 0, "quadratic": 1, "static": 2}
 """The input map's kinds as the C step numbers them."""
 
 
-def _c_core() -> ModuleType | None:
-    """The C step's module when it is built (``GRIPPERD_GRIP_CORE_LIB``: the extension from that
-    file instead, e.g. a sanitizer build)."""
-    lib = os.environ.get("GRIPPERD_GRIP_CORE_LIB")
-    if lib:
-        name = "gripperd._gripcore"
-        spec = importlib.util.spec_from_loader(
-            name, importlib.machinery.ExtensionFileLoader(name, lib))
-        assert spec is not None
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)  # type: ignore[union-attr]
-        return mod
-    try:  # by name: ``from gripperd import`` would read as an import of the package's API
-        return importlib.import_module("gripperd._gripcore")
-    except ImportError:
-        return None
-
-
-_gripcore = _c_core()
+_gripcore = load_extension("gripperd._gripcore", "GRIPPERD_GRIP_CORE_LIB")
 CORE = "c" if _gripcore is not None and os.environ.get("GRIPPERD_GRIP_CORE") != "python" \
     else "python"
 """Which GRIP step ``build_grip_step`` returns: "c" (gripperd/_gripcore.c, the generated step's
