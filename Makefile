@@ -29,32 +29,30 @@ lint: $(STAMP)
 test: $(STAMP) lint firmware-check daqcore-san gripcore-san
 	$(BIN)/python -m pytest
 
-# The DAQ driver's C core (drivers/_daqcore.c) built with ASan+UBSan, under its tests: both cores
-# compared on scripted sessions and on fuzzed link bytes, and the driver's tests on it
+# The C extensions built with ASan+UBSan (SAN_CC), and their tests run on those builds (SAN_RUN:
+# the sanitizer runtimes preloaded, the first error fatal)
+SAN_CC = $(CC) -std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
+  -fno-sanitize-recover=undefined -Wall -Wextra -Werror -fPIC -shared \
+  -I"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["include"])')"
+SAN_RUN = LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
+  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1
+
+# The DAQ driver's C core (drivers/_daqcore.c) under its tests: both cores compared on scripted
+# sessions and on fuzzed link bytes, and the driver's tests on it
 SAN_SO := build/san/_daqcore.so
 daqcore-san: $(STAMP)
 	@mkdir -p build/san
-	$(CC) -std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
-	  -fno-sanitize-recover=undefined -Wall -Wextra -Werror -fPIC -shared \
-	  -I"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["include"])')" \
-	  -Ifirmware/include drivers/_daqcore.c firmware/src/proto.c -o $(SAN_SO)
-	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
-	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
-	  GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
+	$(SAN_CC) -Ifirmware/include drivers/_daqcore.c firmware/src/proto.c -o $(SAN_SO)
+	$(SAN_RUN) GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
 	  tests/test_daq_core.py tests/test_daq.py
 
-# The fused GRIP tick in C (gripperd/_gripcore.c) built with ASan+UBSan, under its tests: bit for
-# bit against the generated Python step, fuzzed inputs, and the fused step's composition tests
+# The fused GRIP tick in C (gripperd/_gripcore.c) under its tests: bit for bit against the
+# generated Python step, fuzzed inputs, and the fused step's composition tests
 GRIP_SAN_SO := build/san/_gripcore.so
 gripcore-san: $(STAMP)
 	@mkdir -p build/san
-	$(CC) -std=c11 -O1 -g -fno-omit-frame-pointer -fsanitize=address,undefined \
-	  -fno-sanitize-recover=undefined -Wall -Wextra -Werror -fPIC -shared \
-	  -I"$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["include"])')" \
-	  gripperd/_gripcore.c -o $(GRIP_SAN_SO)
-	LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file-name=libubsan.so)" \
-	  ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1 \
-	  GRIPPERD_GRIP_CORE_LIB=$(GRIP_SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
+	$(SAN_CC) gripperd/_gripcore.c -o $(GRIP_SAN_SO)
+	$(SAN_RUN) GRIPPERD_GRIP_CORE_LIB=$(GRIP_SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
 	  tests/test_gripcore.py tests/test_gripstep.py
 
 # the JSON Schemas in docs/ (protocol and configuration), generated from the pydantic models
