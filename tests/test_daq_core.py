@@ -140,17 +140,24 @@ def test_the_c_core_does_what_the_python_core_does(block, seed):
     assert py["steady_refills"] == 0 and c["steady_refills"] >= 0.1 * 1500 / block
 
 
-def _steady(core: str) -> tuple:
-    """A driver in the steady state (an output queued every tick), its clock, amplifier and
-    firmware; the C core's steady refill in use."""
-    d, fw = _connected(CORES[core], 4, delay=2)
+def _writing(core: str, block: int, delay: int, ticks: int) -> tuple:
+    """A driver on core ``core`` that has run ``ticks`` ticks with an output written in each;
+    (driver, clock, amplifier, firmware)."""
+    d, fw = _connected(CORES[core], block, delay=delay)
     clock = daq.DeviceClock(d)
     amp = AMPS[CORES[core]](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
     clock.wait()
     amp.enable()
-    for _ in range(40):
+    for _ in range(ticks):
         clock.wait()
         amp.write_voltage(10.0)
+    return d, clock, amp, fw
+
+
+def _steady(core: str) -> tuple:
+    """A driver in the steady state (an output queued every tick); the C core's steady refill
+    in use."""
+    d, clock, amp, fw = _writing(core, 4, 2, 40)
     assert getattr(d, "_steady_refills", 1) > 0
     return d, clock, amp, fw
 
@@ -222,14 +229,7 @@ def test_a_bad_code_is_refused_and_the_queue_is_unchanged(core):
 
 @pytest.mark.parametrize("core", sorted(CORES))
 def test_a_state_change_and_a_sequence_gap_in_one_frame_count_the_gap_once(core):
-    d, fw = _connected(CORES[core], 2)
-    clock = daq.DeviceClock(d)
-    amp = AMPS[CORES[core]](d, gain_V_per_V=20.0, max_voltage_V=200.0, slew_V_per_s=1e7)
-    clock.wait()
-    amp.enable()
-    for _ in range(6):
-        clock.wait()
-        amp.write_voltage(10.0)
+    d, clock, amp, fw = _writing(core, 2, 0, 6)
     gaps = d.stats.seq_gaps
     fw.seq = (fw.seq + 5) & 0xFFFF  # five frames never sent ...
     fw.armed = False  # ... and the next says the watchdog tripped
