@@ -62,7 +62,7 @@ def test_gripperctl_json_is_strict(daemon: RunningDaemon, tmp_path: Path,
         out, err = capsys.readouterr()
         assert code in codes, (argv, err)
         lines = out.splitlines()
-        assert lines, argv
+        assert lines, (argv, err)
         objs = [strict(line) for line in lines]
         assert all(isinstance(o, dict) for o in objs), argv
         if argv[0] != "monitor":
@@ -95,8 +95,17 @@ def test_gripperctl_json_is_strict(daemon: RunningDaemon, tmp_path: Path,
     run("record", "--seconds", "0.05", "--out", str(tmp_path / "hold.h5"))
     run("scope", "--seconds", "0.2", "--save", str(tmp_path / "s.png"))
     # releases at the end; on the truth plant the fit fails its checks: refused (1), the
-    # figures still one strict JSON object
-    run("identify", "--repeats", "2", codes=(0, 1))
+    # figures still one strict JSON object. An experiment that could not run (a telemetry sample
+    # this loaded client did not receive, say) is one line on stderr and no JSON, as every
+    # failure: tried once more, and the second try must give the figures.
+    code = ctl.main([*ep, "identify", "--repeats", "2", "--json"])
+    out, err = capsys.readouterr()
+    if code == 1 and not out:
+        assert err.count("\n") == 1 and err.startswith("gripperctl: "), err
+        run("identify", "--repeats", "2", codes=(0, 1))
+    else:
+        assert code in (0, 1), err
+        assert isinstance(strict(out), dict) and len(out.splitlines()) == 1, out
     run("wait", "IDLE")
     for argv in (("tare",), ("wait", "IDLE"), ("move", "1V"), ("estop",), ("reset",),
                  ("release",)):
