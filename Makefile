@@ -6,17 +6,21 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test lint bench soak clean install-service schemas daqcore-san gripcore-san
 
-# the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec)
-# and the fused GRIP tick in C (gripperd/_gripcore.c); without a C compiler they are left out and
-# the driver runs its Python core (drivers/daq_core.py), the supervisor the generated step
+# the install also builds the DAQ driver's C core (drivers/_daqcore.c with the firmware's codec),
+# the fused GRIP tick in C (gripperd/_gripcore.c) and the allocator-call counter of the tests and
+# the bench (gripperd/_alloccount.c); without a C compiler they are left out: the driver runs its
+# Python core (drivers/daq_core.py), the supervisor the generated step, and the allocation
+# figures are skipped
 $(STAMP): pyproject.toml drivers/_daqcore.c firmware/src/proto.c firmware/include/daqfw/proto.h \
-          gripperd/_gripcore.c
+          gripperd/_gripcore.c gripperd/_alloccount.c
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so
+	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so gripperd/_alloccount.*.so
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	@$(BIN)/python -c "from gripperd.drivers import daq_core; print('DAQ driver core:', daq_core.CORE)"
 	@$(BIN)/python -c "from gripperd import gripstep; print('GRIP step core:', gripstep.CORE)"
+	@$(BIN)/python -c "import importlib.util as u; print('allocation counter:', \
+	  'built' if u.find_spec('gripperd._alloccount') else 'not built (no C compiler?)')"
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -76,7 +80,7 @@ install-service:
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .ruff_cache
-	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so
+	rm -f drivers/_daqcore.*.so gripperd/_gripcore.*.so gripperd/_alloccount.*.so
 
 # The DAQ firmware (firmware/, docs/firmware.md); a C compiler is required.
 # firmware-check: C unit tests, the same under ASan+UBSan, the decoder fuzz run, the host library
