@@ -21,6 +21,11 @@
 #include <Python.h>
 #include <structmember.h>
 #include <string.h>
+#include <errno.h>
+#include <poll.h>
+#include <sys/ioctl.h>
+#include <time.h>
+#include <unistd.h>
 
 #include "daqfw/proto.h"
 
@@ -28,6 +33,7 @@
 #define MAX_OUTPUTS_PER_FRAME 200        /* drivers/daq.py MAX_OUTPUTS_PER_FRAME */
 #define DATA_MIN (24 + DAQ_CRC_SIZE)     /* a raw DATA frame without samples */
 #define DRIFT_ALLOWANCE 1e-3             /* drivers/daq.py DRIFT_ALLOWANCE */
+#define PORT_READ_MAX 4096               /* the most one read of the port's descriptor takes */
 
 typedef struct {
     PyObject_HEAD
@@ -35,20 +41,45 @@ typedef struct {
     long long j, fn, f0, fi, ch, cur_id, last, q_first, q_n;
     double vout, lo0, lsb0, ref, period_s, blate, t_read;
     PyObject *codes, *frames, *k_off, *now, *obuf, *q_runs, *in_frames;
-    PyObject *rx_seq, *expect_idx, *t_ref; /* None or a number, as in Python */
+    PyObject *t_ref; /* None or a float, as in Python */
+    long long rx_seq, expect_idx; /* _rx_seq, _expect_idx: valid when has_rx_seq, has_expect */
+    long long tx_seq;
+    /* the per-block counters, kept here and added to the driver's stats (and the decoder's
+     * frames) when the stats are read: an int object per block is an allocation */
+    long long pend_reads, pend_writes, pend_output_frames, pend_outputs_sent, pend_frames;
     long long device_flags, delay_samples;
     long long steady_refills; /* refills done by _refill_steady */
     char armed, arm_confirmed, measuring, skip_backlog, progress_pending, connected; /* bools */
+    char has_rx_seq, has_expect;
+    /* the current frame's codes: cp (clen bytes) points into codes (a bytes object) or into one
+     * of cbuf, the frames the steady refill keeps here (a DATA frame's codes copied, no object;
+     * two, so that the frame read never overwrites the one still in use) */
+    const uint8_t *cp;
+    Py_ssize_t clen;
+    char cframe;  /* the last refill's frames are one frame kept here (c_*), not the list */
+    char direct;  /* on_data: a frame goes to cbuf[cnext], not to _in_frames */
+    char direct_got;
+    int cnext;
+    long long c_first, c_n, c_ch;
+    Py_ssize_t c_len;
+    uint8_t cbuf[2][DAQ_MAX_PAYLOAD];
+    /* the port's file descriptor when it is pyserial's own POSIX port (drivers/daq.py
+     * _port_fd_of; -1: every read and write through the port object), its timeouts (s; < 0:
+     * none), and the steady refill's read buffer */
+    int port_fd;
+    double port_timeout_s, port_write_timeout_s;
+    uint8_t rbuf[PORT_READ_MAX];
 } Core;
 
 static PyObject *ProtocolError; /* gripperd.drivers.daq_protocol.ProtocolError */
-static PyObject *s_fatal, *s_fault, *s_pending, *s_tx_seq, *s_output_frames, *s_outputs_sent,
+static PyObject *SerialException, *SerialTimeoutException; /* pyserial's */
+static PyObject *s_fatal, *s_fault, *s_pending, *s_output_frames, *s_outputs_sent,
     *s_feed, *s_await_frames, *s_use_frames, *s_malformed, *s_ser, *s_write_port, *s_read_port,
     *s_in_waiting, *s_last_tx, *s_writes, *s_reads, *s_max_backlog, *s_next_k, *s_flush;
 static PyObject *s_refill, *s_scale, *s_decoder, *s_buf, *s_discarding, *s_frames, *s_stats, *s_echoes, *s_seq_gaps,
     *s_lost_samples, *s_lost_spans, *s_out_of_order, *s_late_arrival_frames,
     *s_saturated_samples, *s_late_output_frames, *s_clamped_output_frames,
-    *s_tx_overrun_frames, *s_delay_mismatch_frames;
+    *s_tx_overrun_frames, *s_delay_mismatch_frames, *s_raw_stats;
 
 /* ------------------------------------------------------------------ helpers */
 static int add_count(PyObject *obj, PyObject *name, long long by) {
@@ -86,12 +117,24 @@ static long long unwrap(long long idx, long long ref) {
  * payload as bytes, channels interleaved), or -1 with an exception. */
 static int code_at(Core *self, long long j, long long c, long *code) {
     long long at = 2 * (j * self->ch + c);
-    if (!PyBytes_Check(self->codes) || j < 0 || at < 0 || at + 2 > PyBytes_GET_SIZE(self->codes)) {
+    if (self->cp == NULL || j < 0 || at < 0 || at + 2 > self->clen) {
         PyErr_SetString(PyExc_IndexError, "DAQ core: the current frame holds no such sample");
         return -1;
     }
-    *code = daq_get_i16((const uint8_t *)PyBytes_AS_STRING(self->codes) + at);
+    *code = daq_get_i16(self->cp + at);
     return 0;
+}
+
+/* The current frame's codes: a bytes object (held), or none (anything else: no sample). */
+static void use_codes(Core *self, PyObject *codes) {
+    Py_XSETREF(self->codes, Py_NewRef(codes));
+    if (PyBytes_Check(codes)) {
+        self->cp = (const uint8_t *)PyBytes_AS_STRING(codes);
+        self->clen = PyBytes_GET_SIZE(codes);
+    } else {
+        self->cp = NULL;
+        self->clen = 0;
+    }
 }
 
 /* ------------------------------------------------------------------ the clock's side */
@@ -101,17 +144,30 @@ static int as_ll(PyObject *v, long long *out) {
 }
 
 /* The next frame of the last refill, or a refill (_refill: blocking for the next block). */
+static Py_ssize_t frame_count(Core *self) {
+    if (self->cframe) return 1;
+    return self->frames != NULL && PyList_Check(self->frames) ? PyList_GET_SIZE(self->frames) : 0;
+}
+
 static int next_frame(Core *self) {
     long long fi = self->fi + 1;
-    if (self->frames == NULL || !PyList_Check(self->frames) ||
-        fi >= PyList_GET_SIZE(self->frames)) {
+    if (fi >= frame_count(self)) {
         PyObject *r = PyObject_CallMethodNoArgs((PyObject *)self, s_refill);
         if (r == NULL) return -1;
         Py_DECREF(r);
         fi = 0;
     }
-    if (self->frames == NULL || !PyList_Check(self->frames) ||
-        fi >= PyList_GET_SIZE(self->frames)) {
+    if (self->cframe && fi == 0) { /* the steady refill's frame, kept here */
+        self->fi = 0;
+        self->f0 = self->c_first;
+        self->fn = self->c_n;
+        self->ch = self->c_ch;
+        self->cp = self->cbuf[1 - self->cnext];
+        self->clen = self->c_len;
+        self->blate = (double)(self->last - self->f0 - self->fn + 1) * self->period_s;
+        return 0;
+    }
+    if (self->cframe || fi >= frame_count(self)) {
         PyErr_SetString(PyExc_RuntimeError, "DAQ core: the refill gave no frame");
         return -1;
     }
@@ -131,7 +187,7 @@ static int next_frame(Core *self) {
     self->f0 = f0;
     self->fn = fn;
     self->ch = ch;
-    Py_XSETREF(self->codes, Py_NewRef(PyTuple_GET_ITEM(b, 3)));
+    use_codes(self, PyTuple_GET_ITEM(b, 3));
     Py_DECREF(b);
     self->blate = (double)(self->last - f0 - fn + 1) * self->period_s;
     return 0;
@@ -178,8 +234,7 @@ static PyObject *Core_read_vout(Core *self, PyObject *Py_UNUSED(ignored)) {
 
 /* monitor_V(): channel 1 of the current sample, volts at the ADC (nan without one). */
 static PyObject *Core_monitor_V(Core *self, PyObject *Py_UNUSED(ignored)) {
-    if (self->ch < 2 || !PyBytes_Check(self->codes) || PyBytes_GET_SIZE(self->codes) == 0)
-        return PyFloat_FromDouble(Py_NAN);
+    if (self->ch < 2 || self->cp == NULL || self->clen == 0) return PyFloat_FromDouble(Py_NAN);
     PyObject *scale = PyObject_GetAttr((PyObject *)self, s_scale);
     if (scale == NULL) return NULL;
     PyObject *result = NULL;
@@ -265,19 +320,24 @@ static PyObject *Core_queue_output(Core *self, PyObject *code) {
 
 /* _output_frame(seq, first, n): the wire bytes of the OUTPUT frame tagged first whose n codes
  * are in _obuf (header and CRC written around them, COBS, the delimiter). */
-static PyObject *output_frame(Core *self, long long seq, long long first, long long n) {
+static Py_ssize_t encode_output(Core *self, long long seq, long long first, long long n,
+                                uint8_t out[DAQ_MAX_ENCODED + 1]) {
     if (n < 0 || n > MAX_OUTPUTS_PER_FRAME || self->obuf == NULL || !PyByteArray_Check(self->obuf) ||
         PyByteArray_GET_SIZE(self->obuf) < (Py_ssize_t)DAQ_MAX_FRAME) {
         PyErr_SetString(PyExc_ValueError, "DAQ core: bad OUTPUT frame");
-        return NULL;
+        return -1;
     }
     uint8_t *raw = (uint8_t *)PyByteArray_AS_STRING(self->obuf);
     size_t len = daq_frame_raw(DAQ_T_OUTPUT, (uint16_t)(seq & 0xFFFF),
                                (uint32_t)(first & 0xFFFFFFFFLL), (uint16_t)n, 0, raw + OUT_AT,
                                (size_t)(2 * n), raw);
+    return (Py_ssize_t)daq_frame_wrap(raw, len, out);
+}
+
+static PyObject *output_frame(Core *self, long long seq, long long first, long long n) {
     uint8_t out[DAQ_MAX_ENCODED + 1];
-    size_t k = daq_frame_wrap(raw, len, out);
-    return PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)k);
+    Py_ssize_t k = encode_output(self, seq, first, n, out);
+    return k < 0 ? NULL : PyBytes_FromStringAndSize((const char *)out, k);
 }
 
 static PyObject *Core_output_frame(Core *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -306,7 +366,7 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
     long long seq = daq_get_u16(p + 2), idx = daq_get_u32(p + 4), n = daq_get_u16(p + 8);
     long flags = daq_get_u16(p + 10);
     long long ch = p[12], tag = daq_get_u32(p + 14), applied = daq_get_u32(p + 18);
-    PyObject *st = PyObject_GetAttr(me, s_stats);
+    PyObject *st = PyObject_GetAttr(me, s_raw_stats);
     if (st == NULL) return NULL;
     PyObject *result = NULL;
     /* the device state, as _device_state (inlined: this runs once per block); a change of
@@ -318,15 +378,12 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
             if (r == NULL) goto done;
             Py_DECREF(r);
         } else {
-            if (self->rx_seq != Py_None) {
-                long long r = PyLong_AsLongLong(self->rx_seq);
-                if (r == -1 && PyErr_Occurred()) goto done;
-                long long gap = (seq - r - 1) & 0xFFFF;
+            if (self->has_rx_seq) {
+                long long gap = (seq - self->rx_seq - 1) & 0xFFFF;
                 if (gap && add_count(st, s_seq_gaps, gap) < 0) goto done;
             }
-            PyObject *sv = PyLong_FromLongLong(seq);
-            if (sv == NULL) goto done;
-            set_obj(&self->rx_seq, sv);
+            self->rx_seq = seq;
+            self->has_rx_seq = 1;
             self->device_flags = flags;
         }
     }
@@ -339,11 +396,10 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
         goto done;
     }
     long long first;
-    if (self->expect_idx == Py_None) {
+    if (!self->has_expect) {
         first = idx;
     } else {
-        long long exp = PyLong_AsLongLong(self->expect_idx);
-        if (exp == -1 && PyErr_Occurred()) goto done;
+        long long exp = self->expect_idx;
         first = unwrap(idx, exp);
         if (!self->skip_backlog) {
             if (first > exp) {
@@ -356,11 +412,8 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
             }
         }
     }
-    {
-        PyObject *e = PyLong_FromLongLong(first + n);
-        if (e == NULL) goto done;
-        set_obj(&self->expect_idx, e);
-    }
+    self->expect_idx = first + n;
+    self->has_expect = 1;
     if (n == 0) {
         result = Py_NewRef(Py_None);
         goto done;
@@ -370,16 +423,27 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
         int16_t c = daq_get_i16(p + 24 + 2 * i * ch);
         if (c == DAQ_CODE_MAX || c == DAQ_CODE_MIN) sat++;
     }
-    /* the codes as the frame holds them: one bytes object, no object per sample */
-    PyObject *codes = PyBytes_FromStringAndSize((const char *)p + 24, (Py_ssize_t)(2 * k));
-    if (codes == NULL) goto done;
-    PyObject *block = Py_BuildValue("(LLLNO)", first, n, ch, codes, Py_None);
-    if (block == NULL) goto done;
-    int app = self->in_frames != NULL && PyList_Check(self->in_frames) ? PyList_Append(self->in_frames, block) : -1;
-    Py_DECREF(block);
-    if (app < 0) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
-        goto done;
+    if (self->direct && !self->direct_got && 2 * k <= (long long)DAQ_MAX_PAYLOAD) {
+        /* the steady refill's frame: its codes copied here, no object */
+        memcpy(self->cbuf[self->cnext], p + 24, (size_t)(2 * k));
+        self->c_first = first;
+        self->c_n = n;
+        self->c_ch = ch;
+        self->c_len = (Py_ssize_t)(2 * k);
+        self->direct_got = 1;
+    } else {
+        /* the codes as the frame holds them: one bytes object, no object per sample */
+        PyObject *codes = PyBytes_FromStringAndSize((const char *)p + 24, (Py_ssize_t)(2 * k));
+        if (codes == NULL) goto done;
+        PyObject *block = Py_BuildValue("(LLLNO)", first, n, ch, codes, Py_None);
+        if (block == NULL) goto done;
+        int app = self->in_frames != NULL && PyList_Check(self->in_frames) ?
+                  PyList_Append(self->in_frames, block) : -1;
+        Py_DECREF(block);
+        if (app < 0) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
+            goto done;
+        }
     }
     {
         double per = self->period_s;
@@ -443,40 +507,42 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
     return on_data(self, (const uint8_t *)PyBytes_AS_STRING(raw_obj), PyBytes_GET_SIZE(raw_obj));
 }
 
-static PyObject *Core_take(Core *self, PyObject *data) {
-    if (!PyBytes_Check(data)) Py_RETURN_FALSE;
-    Py_ssize_t n = PyBytes_GET_SIZE(data);
-    const uint8_t *p = (const uint8_t *)PyBytes_AS_STRING(data);
+static int take(Core *self, const uint8_t *p, Py_ssize_t n) {
     if (n < 2 || (size_t)(n - 1) > DAQ_MAX_ENCODED || p[n - 1] != 0 ||
         memchr(p, 0, (size_t)(n - 1)) != NULL)
-        Py_RETURN_FALSE;
+        return 0;
     uint8_t raw[DAQ_MAX_ENCODED];
     memcpy(raw, p, (size_t)(n - 1));
     int32_t len = daq_cobs_decode_inplace(raw, (size_t)(n - 1));
     if (len < (int32_t)DATA_MIN || raw[0] != DAQ_PROTOCOL_VERSION || raw[1] != DAQ_T_DATA ||
         daq_crc16(raw, (size_t)len - DAQ_CRC_SIZE, 0xFFFF) != daq_get_u16(raw + len - DAQ_CRC_SIZE))
-        Py_RETURN_FALSE;
+        return 0;
     PyObject *dec = PyObject_GetAttr((PyObject *)self, s_decoder);
-    if (dec == NULL) return NULL;
-    PyObject *result = NULL, *buf = PyObject_GetAttr(dec, s_buf), *st = NULL;
+    if (dec == NULL) return -1;
+    int result = -1;
+    PyObject *buf = PyObject_GetAttr(dec, s_buf);
     if (buf == NULL) goto done;
     int discarding = attr_true(dec, s_discarding);
     if (discarding < 0) goto done;
     if (!PyBytes_Check(buf) || PyBytes_GET_SIZE(buf) != 0 || discarding) {
-        result = Py_NewRef(Py_False);
+        result = 0;
         goto done;
     }
-    st = PyObject_GetAttr(dec, s_stats);
-    if (st == NULL || add_count(st, s_frames, 1) < 0) goto done;
+    self->pend_frames++;
     PyObject *r = on_data(self, raw, len);
     if (r == NULL) goto done;
     Py_DECREF(r);
-    result = Py_NewRef(Py_True);
+    result = 1;
 done:
-    Py_XDECREF(st);
     Py_XDECREF(buf);
     Py_DECREF(dec);
     return result;
+}
+
+static PyObject *Core_take(Core *self, PyObject *data) {
+    if (!PyBytes_Check(data)) Py_RETURN_FALSE;
+    int r = take(self, (const uint8_t *)PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data));
+    return r < 0 ? NULL : PyBool_FromLong(r);
 }
 
 /* ------------------------------------------------------------------ the steady refill */
@@ -516,22 +582,16 @@ static int port_error(PyObject *me, int writing) {
     return -1;
 }
 
+static int note_write(Core *self);
+static int note_read(Core *self, Py_ssize_t got);
+
 /* SerialDaq._write: the bytes to the port, the time of it, the count. */
 static int link_write(Core *self, PyObject *ser, PyObject *data) {
     PyObject *me = (PyObject *)self;
     PyObject *r = PyObject_CallMethodOneArg(ser, s_write_port, data);
     if (r == NULL) return port_error(me, 1);
     Py_DECREF(r);
-    PyObject *t = PyObject_CallNoArgs(self->now);
-    if (t == NULL) return -1;
-    int bad = PyObject_SetAttr(me, s_last_tx, t);
-    Py_DECREF(t);
-    if (bad < 0) return -1;
-    PyObject *st = PyObject_GetAttr(me, s_stats);
-    if (st == NULL) return -1;
-    bad = add_count(st, s_writes, 1);
-    Py_DECREF(st);
-    return bad;
+    return note_write(self);
 }
 
 static int in_waiting(PyObject *ser, Py_ssize_t *n) {
@@ -542,7 +602,7 @@ static int in_waiting(PyObject *ser, Py_ssize_t *n) {
     return (*n == -1 && PyErr_Occurred()) ? -1 : 0;
 }
 
-static PyObject *port_read(PyObject *ser, Py_ssize_t n) {
+static PyObject *ser_read(PyObject *ser, Py_ssize_t n) {
     PyObject *k = PyLong_FromSsize_t(n);
     if (k == NULL) return NULL;
     PyObject *r = PyObject_CallMethodOneArg(ser, s_read_port, k);
@@ -557,32 +617,20 @@ static PyObject *link_read(Core *self, PyObject *ser) {
     Py_ssize_t n;
     if (in_waiting(ser, &n) < 0) goto port;
     if (n) {
-        if ((data = port_read(ser, n)) == NULL) goto port;
+        if ((data = ser_read(ser, n)) == NULL) goto port;
     } else {
-        if ((data = port_read(ser, 1)) == NULL) goto port;
+        if ((data = ser_read(ser, 1)) == NULL) goto port;
         if (in_waiting(ser, &n) < 0) goto port;
         if (n) {
-            PyObject *more = port_read(ser, n);
+            PyObject *more = ser_read(ser, n);
             if (more == NULL) goto port;
             Py_SETREF(data, PyNumber_Add(data, more));
             Py_DECREF(more);
             if (data == NULL) goto port;
         }
     }
-    PyObject *st = PyObject_GetAttr(me, s_stats);
-    if (st == NULL) goto fail;
-    int bad = add_count(st, s_reads, 1);
-    Py_DECREF(st);
-    if (bad < 0) goto fail;
     int got = PyObject_IsTrue(data);
-    if (got < 0) goto fail;
-    if (got) {
-        PyObject *t = PyObject_CallNoArgs(self->now);
-        if (t == NULL) goto fail;
-        self->t_read = PyFloat_AsDouble(t);
-        Py_DECREF(t);
-        if (self->t_read == -1.0 && PyErr_Occurred()) goto fail;
-    }
+    if (got < 0 || note_read(self, got) < 0) goto fail;
     return data;
 port:
     port_error(me, 0);
@@ -615,7 +663,7 @@ static int use_frames(Core *self) {
         as_ll(PyTuple_GET_ITEM(bl, 0), &firstl) < 0 || as_ll(PyTuple_GET_ITEM(bl, 1), &nl) < 0)
         goto fail;
     long long last = firstl + nl - 1, backlog = last - first0 - n0 + 1;
-    PyObject *st = PyObject_GetAttr(me, s_stats);
+    PyObject *st = PyObject_GetAttr(me, s_raw_stats);
     if (st == NULL) goto fail;
     PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
     long long cur;
@@ -639,6 +687,7 @@ static int use_frames(Core *self) {
     if (self->ref == -1.0 && PyErr_Occurred()) goto fail;
     self->last = last;
     Py_XSETREF(self->frames, frames);
+    self->cframe = 0;
     frames = NULL;
     if (self->k_off == NULL || self->k_off == Py_None) {
         PyObject *nk = PyObject_GetAttr(me, s_next_k);
@@ -661,6 +710,62 @@ fail:
     return -1;
 }
 
+/* The frame kept in C as the tuple the lists hold: (first, n, channels, codes, None); side 0:
+ * the one read (cbuf[cnext]), 1: the one in use (cbuf[1 - cnext]). */
+static PyObject *cframe_tuple(Core *self, int in_use) {
+    const uint8_t *b = self->cbuf[in_use ? 1 - self->cnext : self->cnext];
+    return Py_BuildValue("(LLLy#O)", self->c_first, self->c_n, self->c_ch, (const char *)b,
+                         self->c_len, Py_None);
+}
+
+/* _use_frames for the one frame the steady refill kept in C (use_frames' steps for a list of
+ * one: its backlog is 0). */
+static int use_cframe(Core *self) {
+    PyObject *me = (PyObject *)self;
+    long long last = self->c_first + self->c_n - 1, backlog = 0, cur;
+    PyObject *st = PyObject_GetAttr(me, s_raw_stats);
+    if (st == NULL) return -1;
+    PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
+    int bad = mx == NULL || as_ll(mx, &cur) < 0;
+    Py_XDECREF(mx);
+    if (!bad && backlog > cur) {
+        PyObject *v = PyLong_FromLongLong(backlog);
+        bad = v == NULL || PyObject_SetAttr(st, s_max_backlog, v) < 0;
+        Py_XDECREF(v);
+    }
+    Py_DECREF(st);
+    if (bad) return -1;
+    if (self->t_ref != NULL && self->t_ref != Py_None) {
+        self->ref = PyFloat_AsDouble(self->t_ref);
+    } else {
+        PyObject *t = PyObject_CallNoArgs(self->now);
+        if (t == NULL) return -1;
+        self->ref = PyFloat_AsDouble(t);
+        Py_DECREF(t);
+    }
+    if (self->ref == -1.0 && PyErr_Occurred()) return -1;
+    self->last = last;
+    Py_CLEAR(self->frames);
+    self->cframe = 1;
+    self->cnext = 1 - self->cnext;
+    if (self->k_off == NULL || self->k_off == Py_None) {
+        PyObject *nk = PyObject_GetAttr(me, s_next_k);
+        long long next_k;
+        bad = nk == NULL || as_ll(nk, &next_k) < 0;
+        Py_XDECREF(nk);
+        if (bad) return -1;
+        PyObject *off = PyLong_FromLongLong(next_k - self->c_first);
+        if (off == NULL) return -1;
+        Py_XSETREF(self->k_off, off);
+    }
+    if (self->progress_pending) {
+        PyObject *r = PyObject_CallMethodNoArgs(me, s_flush);
+        if (r == NULL) return -1;
+        Py_DECREF(r);
+    }
+    return 0;
+}
+
 /* SerialDaq._refill's steady state, the same steps in the same order: connected, nothing
  * fatal, no command awaiting its ACK, no fault; one run of queued outputs, nothing read ahead,
  * no backlog to skip.  Then: the clock read (_now), the OUTPUT frame and its write (_write:
@@ -668,6 +773,162 @@ fail:
  * (_take, or the decoder: _feed), a wait for more (_await_frames) when none came, and the
  * frames put to use (_use_frames).  False, with nothing done, anywhere else: the Python
  * refill then runs. */
+/* ---- the port's descriptor, read and written here (pyserial's POSIX port: the same system
+ * calls as its read and write, without the bytes objects they make) */
+static double mono_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* poll's timeout for ``left`` s (< 0: none), in whole milliseconds rounded up */
+static int poll_ms(double left) {
+    if (left < 0.0) return -1;
+    double ms = left * 1e3;
+    return ms >= 2e9 ? 2000000000 : (int)ms + ((double)(int)ms < ms);
+}
+
+/* pyserial's exception for the errno in flight ("read failed: [Errno 5] ...", as it words it) */
+static void port_raise(const char *what) {
+    int e = errno;
+    PyErr_Format(SerialException, "%s failed: [Errno %d] %s", what, e, strerror(e));
+}
+
+/* One wait on the descriptor, the GIL released; 1 ready, 0 timed out, -1 with an exception
+ * (a signal's handler raising, or the port's error). */
+static int port_poll(int fd, short events, double left) {
+    for (;;) {
+        struct pollfd pf = {fd, events, 0};
+        int r, ms = poll_ms(left);
+        Py_BEGIN_ALLOW_THREADS
+        r = poll(&pf, 1, ms);
+        Py_END_ALLOW_THREADS
+        if (r >= 0) return r > 0;
+        if (errno != EINTR) {
+            port_raise(events == POLLIN ? "read" : "write");
+            return -1;
+        }
+        if (PyErr_CheckSignals() < 0) return -1;
+    }
+}
+
+/* All ``len`` bytes to the port: pyserial's write (a partial write waits for the port, within
+ * the write timeout: SerialTimeoutException 'Write timeout'); 0, or -1 with pyserial's
+ * exception. */
+static int port_write(Core *self, const uint8_t *b, size_t len) {
+    double t_out = self->port_write_timeout_s, deadline = t_out < 0.0 ? 0.0 : mono_s() + t_out;
+    while (len > 0) {
+        ssize_t r = write(self->port_fd, b, len);
+        if (r > 0) {
+            b += r;
+            len -= (size_t)r;
+            continue;
+        }
+        if (r < 0 && errno == EINTR) {
+            if (PyErr_CheckSignals() < 0) return -1;
+            continue;
+        }
+        if (r < 0 && errno != EAGAIN && errno != EWOULDBLOCK) {
+            port_raise("write");
+            return -1;
+        }
+        double left = t_out < 0.0 ? -1.0 : deadline - mono_s();
+        int ready = t_out < 0.0 || left > 0.0 ? port_poll(self->port_fd, POLLOUT, left) : 0;
+        if (ready < 0) return -1;
+        if (ready == 0) {
+            PyErr_SetString(SerialTimeoutException, "Write timeout");
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* SerialDaq._read(block=True) on the descriptor: what the port holds, or, after waiting up to
+ * the port's timeout, the first byte and what came with it; into rbuf.  The count (0: nothing
+ * came), or -1 with pyserial's exception (a port that reports data and reads none: the device
+ * is gone, its words). */
+static Py_ssize_t port_read(Core *self) {
+    int fd = self->port_fd, waiting = 0;
+    if (ioctl(fd, FIONREAD, &waiting) < 0) {
+        port_raise("read");
+        return -1;
+    }
+    if (waiting <= 0) {
+        int ready = port_poll(fd, POLLIN, self->port_timeout_s);
+        if (ready <= 0) return ready;
+    }
+    for (;;) {
+        ssize_t r;
+        Py_BEGIN_ALLOW_THREADS
+        r = read(fd, self->rbuf, sizeof self->rbuf);
+        Py_END_ALLOW_THREADS
+        if (r > 0) return (Py_ssize_t)r;
+        if (r == 0) {
+            PyErr_SetString(SerialException, "device reports readiness to read but returned no "
+                                             "data (device disconnected or multiple access on "
+                                             "port?)");
+            return -1;
+        }
+        if (errno == EAGAIN || errno == EWOULDBLOCK) return 0;
+        if (errno != EINTR) {
+            port_raise("read");
+            return -1;
+        }
+        if (PyErr_CheckSignals() < 0) return -1;
+    }
+}
+
+/* after a write: its time, its count (SerialDaq._write) */
+static int note_write(Core *self) {
+    PyObject *t = PyObject_CallNoArgs(self->now);
+    if (t == NULL) return -1;
+    int bad = PyObject_SetAttr((PyObject *)self, s_last_tx, t);
+    Py_DECREF(t);
+    if (bad < 0) return -1;
+    self->pend_writes++;
+    return 0;
+}
+
+/* after a read of ``got`` bytes: its count, the time of the data (SerialDaq._read) */
+static int note_read(Core *self, Py_ssize_t got) {
+    self->pend_reads++;
+    if (got) {
+        PyObject *t = PyObject_CallNoArgs(self->now);
+        if (t == NULL) return -1;
+        self->t_read = PyFloat_AsDouble(t);
+        Py_DECREF(t);
+        if (self->t_read == -1.0 && PyErr_Occurred()) return -1;
+    }
+    return 0;
+}
+
+/* The read's bytes: a whole DATA frame is taken (kept in C), anything else goes through the
+ * decoder (_feed, with a bytes object made of it when ``data`` is NULL); a malformed DATA frame
+ * is counted (_pump). */
+static int take_read(Core *self, const uint8_t *p, Py_ssize_t n, PyObject *data) {
+    PyObject *me = (PyObject *)self;
+    self->direct = 1; /* a whole DATA frame: kept in C (cbuf), not as a tuple */
+    self->direct_got = 0;
+    int took = take(self, p, n);
+    self->direct = 0;
+    if (took < 0) {
+        if (!PyErr_ExceptionMatches(ProtocolError)) return -1;
+        PyErr_Clear();
+        PyObject *dec = PyObject_GetAttr(me, s_decoder), *dst = NULL;
+        if (dec != NULL) dst = PyObject_GetAttr(dec, s_stats);
+        int bad = dst == NULL ? -1 : add_count(dst, s_malformed, 1);
+        Py_XDECREF(dst);
+        Py_XDECREF(dec);
+        return bad;
+    }
+    if (took) return 0;
+    PyObject *b = data != NULL ? Py_NewRef(data) : PyBytes_FromStringAndSize((const char *)p, n);
+    if (b == NULL) return -1;
+    int bad = call_method1(me, s_feed, b);
+    Py_DECREF(b);
+    return bad;
+}
+
 static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
     PyObject *me = (PyObject *)self;
     if (!self->connected || self->q_n <= 0 || self->skip_backlog || self->q_runs == NULL ||
@@ -692,39 +953,58 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
         Py_DECREF(ser);
         return NULL;
     }
-    PyObject *result = NULL, *data = NULL, *st = NULL, *seq_obj = NULL;
+    PyObject *result = NULL, *data = NULL;
     /* flush: the steady state's one OUTPUT frame */
-    long long seq, n = self->q_n;
-    seq_obj = PyObject_GetAttr(me, s_tx_seq);
-    if (seq_obj == NULL || as_ll(seq_obj, &seq) < 0) goto done;
-    Py_SETREF(seq_obj, PyLong_FromLongLong((seq + 1) & 0xFFFF));
-    if (seq_obj == NULL || PyObject_SetAttr(me, s_tx_seq, seq_obj) < 0) goto done;
-    data = output_frame(self, seq, self->q_first, n);
-    if (data == NULL) goto done;
-    st = PyObject_GetAttr(me, s_stats);
-    if (st == NULL || add_count(st, s_output_frames, 1) < 0 || add_count(st, s_outputs_sent, n) < 0)
-        goto done;
+    long long seq = self->tx_seq, n = self->q_n;
+    self->tx_seq = (seq + 1) & 0xFFFF;
+    self->pend_output_frames++;
+    self->pend_outputs_sent += n;
     self->q_n = 0;
     self->progress_pending = 0;
-    if (link_write(self, ser, data) < 0) goto done;
-    /* the blocking read, and its DATA frame */
-    Py_SETREF(data, link_read(self, ser));
-    if (data == NULL) goto done;
-    if (PyBytes_Check(data) && PyBytes_GET_SIZE(data) > 0) {
-        PyObject *took = Core_take(self, data);
-        if (took == NULL) {
-            if (!PyErr_ExceptionMatches(ProtocolError)) goto done;
-            PyErr_Clear();
-            PyObject *dec = PyObject_GetAttr(me, s_decoder), *dst = NULL;
-            if (dec != NULL) dst = PyObject_GetAttr(dec, s_stats);
-            int bad = dst == NULL ? -1 : add_count(dst, s_malformed, 1);
-            Py_XDECREF(dst);
-            Py_XDECREF(dec);
-            if (bad < 0) goto done;
-        } else {
-            int whole = took == Py_True;
-            Py_DECREF(took);
-            if (!whole && call_method1(me, s_feed, data) < 0) goto done;
+    if (self->port_fd >= 0) { /* pyserial's POSIX port: its system calls, here */
+        uint8_t out[DAQ_MAX_ENCODED + 1];
+        Py_ssize_t k = encode_output(self, seq, self->q_first, n, out);
+        if (k < 0) goto done;
+        if (port_write(self, out, (size_t)k) < 0) {
+            port_error(me, 1);
+            goto done;
+        }
+        if (note_write(self) < 0) goto done;
+        Py_ssize_t got = port_read(self);
+        if (got < 0) {
+            port_error(me, 0);
+            goto done;
+        }
+        if (note_read(self, got) < 0) goto done;
+        if (got > 0 && take_read(self, self->rbuf, got, NULL) < 0) goto done;
+    } else { /* any other port object: through its write and read */
+        data = output_frame(self, seq, self->q_first, n);
+        if (data == NULL) goto done;
+        if (link_write(self, ser, data) < 0) goto done;
+        /* the blocking read, and its DATA frame */
+        Py_SETREF(data, link_read(self, ser));
+        if (data == NULL) goto done;
+        if (PyBytes_Check(data) && PyBytes_GET_SIZE(data) > 0 &&
+            take_read(self, (const uint8_t *)PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data),
+                      data) < 0)
+            goto done;
+    }
+    if (self->direct_got) {
+        self->direct_got = 0;
+        if (!self->skip_backlog) {
+            if (use_cframe(self) < 0) goto done;
+            self->steady_refills++;
+            result = Py_NewRef(Py_True);
+            goto done;
+        }
+        /* a gap the read reported: the frame goes to the list, for the backlog's rules */
+        PyObject *t = cframe_tuple(self, 0);
+        int bad = t == NULL || self->in_frames == NULL || !PyList_Check(self->in_frames) ||
+                  PyList_Append(self->in_frames, t) < 0;
+        Py_XDECREF(t);
+        if (bad) {
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
+            goto done;
         }
     }
     if (self->in_frames == NULL || !PyList_Check(self->in_frames) ||
@@ -741,13 +1021,152 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
     self->steady_refills++;
     result = Py_NewRef(Py_True);
 done:
-    Py_XDECREF(seq_obj);
-    Py_XDECREF(st);
+    self->direct = self->direct_got = 0;
     Py_XDECREF(data);
     Py_DECREF(now);
     Py_DECREF(ser);
     return result;
 }
+
+/* ------------------------------------------------------------------ attributes in C */
+/* The counters kept here added to the driver's stats (``_stats``) and the decoder's; 0, or -1
+ * with an exception (the counts then kept for the next try). */
+static int sync_stats(Core *self) {
+    if (!(self->pend_reads | self->pend_writes | self->pend_output_frames |
+          self->pend_outputs_sent | self->pend_frames))
+        return 0;
+    PyObject *me = (PyObject *)self;
+    PyObject *st = PyObject_GetAttr(me, s_raw_stats), *dec = NULL, *dst = NULL;
+    int bad = st == NULL;
+    if (!bad && self->pend_frames) {
+        dec = PyObject_GetAttr(me, s_decoder);
+        dst = dec == NULL ? NULL : PyObject_GetAttr(dec, s_stats);
+        bad = dst == NULL || add_count(dst, s_frames, self->pend_frames) < 0;
+        if (!bad) self->pend_frames = 0;
+    }
+    struct { PyObject *name; long long *n; } c[] = {
+        {s_reads, &self->pend_reads}, {s_writes, &self->pend_writes},
+        {s_output_frames, &self->pend_output_frames}, {s_outputs_sent, &self->pend_outputs_sent},
+    };
+    for (size_t i = 0; !bad && i < sizeof c / sizeof c[0]; i++) {
+        if (*c[i].n == 0) continue;
+        bad = add_count(st, c[i].name, *c[i].n) < 0;
+        if (!bad) *c[i].n = 0;
+    }
+    Py_XDECREF(dst);
+    Py_XDECREF(dec);
+    Py_XDECREF(st);
+    return bad ? -1 : 0;
+}
+
+/* stats: the driver's DaqStats with the counters kept here added first */
+static PyObject *Core_get_stats(Core *self, void *Py_UNUSED(closure)) {
+    if (sync_stats(self) < 0) return NULL;
+    return PyObject_GetAttr((PyObject *)self, s_raw_stats);
+}
+
+static int Core_set_stats(Core *self, PyObject *v, void *Py_UNUSED(closure)) {
+    if (v == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "stats cannot be deleted");
+        return -1;
+    }
+    if (PyObject_SetAttr((PyObject *)self, s_raw_stats, v) < 0) return -1;
+    self->pend_reads = self->pend_writes = self->pend_output_frames = 0;
+    self->pend_outputs_sent = self->pend_frames = 0; /* a new stats object counts from its own */
+    return 0;
+}
+
+/* None or an int (in C: the value and whether there is one) */
+static PyObject *opt_get(long long v, char has) {
+    return has ? PyLong_FromLongLong(v) : Py_NewRef(Py_None);
+}
+
+static int opt_set(PyObject *v, long long *out, char *has, const char *name) {
+    if (v == NULL || v == Py_None) {
+        *has = 0;
+        return 0;
+    }
+    if (!PyLong_Check(v)) {
+        PyErr_Format(PyExc_TypeError, "%s must be None or an int", name);
+        return -1;
+    }
+    long long x = PyLong_AsLongLong(v);
+    if (x == -1 && PyErr_Occurred()) return -1;
+    *out = x;
+    *has = 1;
+    return 0;
+}
+
+static PyObject *Core_get_rx_seq(Core *self, void *Py_UNUSED(c)) {
+    return opt_get(self->rx_seq, self->has_rx_seq);
+}
+
+static int Core_set_rx_seq(Core *self, PyObject *v, void *Py_UNUSED(c)) {
+    return opt_set(v, &self->rx_seq, &self->has_rx_seq, "_rx_seq");
+}
+
+static PyObject *Core_get_expect_idx(Core *self, void *Py_UNUSED(c)) {
+    return opt_get(self->expect_idx, self->has_expect);
+}
+
+static int Core_set_expect_idx(Core *self, PyObject *v, void *Py_UNUSED(c)) {
+    return opt_set(v, &self->expect_idx, &self->has_expect, "_expect_idx");
+}
+
+/* _frames: the last refill's frames, a list of (first, n, channels, codes, None); the one frame
+ * the steady refill kept in C as such a list (made when read: diagnostics and rare paths) */
+static PyObject *Core_get_frames(Core *self, void *Py_UNUSED(c)) {
+    if (self->cframe) {
+        PyObject *t = cframe_tuple(self, 1);
+        if (t == NULL) return NULL;
+        PyObject *l = PyList_New(1);
+        if (l == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyList_SET_ITEM(l, 0, t);
+        return l;
+    }
+    return self->frames != NULL ? Py_NewRef(self->frames) : PyList_New(0);
+}
+
+static int Core_set_frames(Core *self, PyObject *v, void *Py_UNUSED(c)) {
+    if (v == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "_frames cannot be deleted");
+        return -1;
+    }
+    Py_XSETREF(self->frames, Py_NewRef(v));
+    self->cframe = 0;
+    return 0;
+}
+
+/* _codes: the current frame's codes (bytes; made when read) */
+static PyObject *Core_get_codes(Core *self, void *Py_UNUSED(c)) {
+    return PyBytes_FromStringAndSize((const char *)self->cp, self->cp == NULL ? 0 : self->clen);
+}
+
+static int Core_set_codes(Core *self, PyObject *v, void *Py_UNUSED(c)) {
+    if (v == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "_codes cannot be deleted");
+        return -1;
+    }
+    use_codes(self, v);
+    return 0;
+}
+
+static PyGetSetDef Core_getset[] = {
+    {"_frames", (getter)Core_get_frames, (setter)Core_set_frames,
+     "The last refill's frames: (first, n, channels, codes, None) each.", NULL},
+    {"_codes", (getter)Core_get_codes, (setter)Core_set_codes,
+     "The current frame's codes (the DATA frame's int16 payload).", NULL},
+    {"stats", (getter)Core_get_stats, (setter)Core_set_stats,
+     "The link counters (DaqStats; the per-block ones are kept in C until read).", NULL},
+    {"_rx_seq", (getter)Core_get_rx_seq, (setter)Core_set_rx_seq,
+     "The last device frame's sequence number (None before the first).", NULL},
+    {"_expect_idx", (getter)Core_get_expect_idx, (setter)Core_set_expect_idx,
+     "The sample index the next DATA frame should start at (None before the first).", NULL},
+    {NULL, NULL, NULL, NULL, NULL},
+};
 
 /* ------------------------------------------------------------------ the type */
 static int Core_traverse(Core *self, visitproc visit, void *arg) {
@@ -758,8 +1177,6 @@ static int Core_traverse(Core *self, visitproc visit, void *arg) {
     Py_VISIT(self->obuf);
     Py_VISIT(self->q_runs);
     Py_VISIT(self->in_frames);
-    Py_VISIT(self->rx_seq);
-    Py_VISIT(self->expect_idx);
     Py_VISIT(self->t_ref);
     return 0;
 }
@@ -772,8 +1189,6 @@ static int Core_clear(Core *self) {
     Py_CLEAR(self->obuf);
     Py_CLEAR(self->q_runs);
     Py_CLEAR(self->in_frames);
-    Py_CLEAR(self->rx_seq);
-    Py_CLEAR(self->expect_idx);
     Py_CLEAR(self->t_ref);
     return 0;
 }
@@ -790,17 +1205,19 @@ static PyObject *Core_new(PyTypeObject *type, PyObject *args, PyObject *kwds) {
     Core *self = (Core *)type->tp_alloc(type, 0);
     if (self == NULL) return NULL;
     self->k_off = Py_NewRef(Py_None);
-    self->rx_seq = Py_NewRef(Py_None);
-    self->expect_idx = Py_NewRef(Py_None);
     self->t_ref = Py_NewRef(Py_None);
-    self->codes = PyBytes_FromStringAndSize(NULL, 0);
-    if (self->codes == NULL) {
+    PyObject *none = PyBytes_FromStringAndSize(NULL, 0);
+    if (none == NULL) {
         Py_DECREF(self);
         return NULL;
     }
+    use_codes(self, none);
+    Py_DECREF(none);
     self->ch = 1;
     self->period_s = 1.0;
     self->delay_samples = -1;
+    self->port_fd = -1;
+    self->port_timeout_s = self->port_write_timeout_s = -1.0;
     return (PyObject *)self;
 }
 
@@ -822,19 +1239,19 @@ static PyMemberDef Core_members[] = {
     M("period_s", T_DOUBLE, period_s),
     M("_blate", T_DOUBLE, blate),
     M("_t_read", T_DOUBLE, t_read),
-    M("_codes", T_OBJECT_EX, codes),
-    M("_frames", T_OBJECT_EX, frames),
     M("_k_off", T_OBJECT_EX, k_off),
     M("_now", T_OBJECT_EX, now),
     M("_obuf", T_OBJECT_EX, obuf),
     M("_q_runs", T_OBJECT_EX, q_runs),
     M("_in_frames", T_OBJECT_EX, in_frames),
-    M("_rx_seq", T_OBJECT_EX, rx_seq),
-    M("_expect_idx", T_OBJECT_EX, expect_idx),
+    M("_tx_seq", T_LONGLONG, tx_seq),
     M("_t_ref", T_OBJECT_EX, t_ref),
     M("device_flags", T_LONGLONG, device_flags),
     M("delay_samples", T_LONGLONG, delay_samples),
     M("_steady_refills", T_LONGLONG, steady_refills),
+    M("_port_fd", T_INT, port_fd),
+    M("_port_timeout_s", T_DOUBLE, port_timeout_s),
+    M("_port_write_timeout_s", T_DOUBLE, port_write_timeout_s),
     M("armed", T_BOOL, armed),
     M("_arm_confirmed", T_BOOL, arm_confirmed),
     M("_measuring", T_BOOL, measuring),
@@ -879,6 +1296,7 @@ static PyTypeObject CoreType = {
     .tp_clear = (inquiry)Core_clear,
     .tp_members = Core_members,
     .tp_methods = Core_methods,
+    .tp_getset = Core_getset,
 };
 
 /* ------------------------------------------------------------------ the analog amplifier's write
@@ -1053,7 +1471,7 @@ PyMODINIT_FUNC PyInit__daqcore(void) {
         {&s_tx_overrun_frames, "tx_overrun_frames"},
         {&s_delay_mismatch_frames, "delay_mismatch_frames"},
         {&s_fatal, "_fatal"}, {&s_fault, "_fault"}, {&s_pending, "_pending"},
-        {&s_tx_seq, "_tx_seq"}, {&s_output_frames, "output_frames"},
+        {&s_raw_stats, "_stats"}, {&s_output_frames, "output_frames"},
         {&s_outputs_sent, "outputs_sent"}, {&s_feed, "_feed"},
         {&s_await_frames, "_await_frames"}, {&s_use_frames, "_use_frames"},
         {&s_malformed, "malformed"}, {&s_ser, "_ser"}, {&s_write_port, "write"},
@@ -1068,6 +1486,12 @@ PyMODINIT_FUNC PyInit__daqcore(void) {
     ProtocolError = PyObject_GetAttrString(proto, "ProtocolError");
     Py_DECREF(proto);
     if (ProtocolError == NULL) return NULL;
+    PyObject *serial = PyImport_ImportModule("serial");
+    if (serial == NULL) return NULL;
+    SerialException = PyObject_GetAttrString(serial, "SerialException");
+    SerialTimeoutException = PyObject_GetAttrString(serial, "SerialTimeoutException");
+    Py_DECREF(serial);
+    if (SerialException == NULL || SerialTimeoutException == NULL) return NULL;
     if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&AmpCoreType) < 0) return NULL;
     PyObject *m = PyModule_Create(&module);
     if (m == NULL) return NULL;

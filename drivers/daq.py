@@ -77,6 +77,21 @@ _Block = tuple[int, int, int, Any, Any]
 _DATA_MIN = dp.DATA_RAW_MIN
 
 
+def _port_fd_of(ser: Any) -> int:
+    """The file descriptor of ``ser`` when it is pyserial's POSIX port with pyserial's own read,
+    write and in_waiting (so that reading and writing the descriptor is what those would do);
+    -1 otherwise."""
+    try:
+        from serial.serialposix import Serial as PosixSerial
+    except ImportError:  # not a POSIX system
+        return -1
+    cls = type(ser)
+    same = all(getattr(cls, name, None) is getattr(PosixSerial, name)
+               for name in ("read", "write", "in_waiting"))
+    fd = getattr(ser, "fd", None)
+    return fd if same and isinstance(fd, int) and fd >= 0 else -1
+
+
 def _unwrap(idx32: int, ref: int) -> int:
     """The full sample index nearest ``ref`` whose low 32 bits are ``idx32``."""
     return ref + ((idx32 - ref + _HALF) % _FULL) - _HALF
@@ -237,6 +252,7 @@ class _SerialDaqLink:
                                       exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DriverError(f"cannot open the DAQ port {p.port}: {exc}") from None
+        self._use_port_fd(self._ser)
         self.connected = True
         self.armed = False
         self._arm_confirmed = False
@@ -260,7 +276,19 @@ class _SerialDaqLink:
                 return
         raise DriverError(f"{port} is not a USB serial port known to the system")
 
+    def _use_port_fd(self, ser: Any) -> None:
+        """The C core's steady refill reads and writes pyserial's own POSIX port through its file
+        descriptor, with the same system calls as pyserial and without the bytes objects its read
+        and write make (``_port_fd``; -1: through the port's methods, always so for any other
+        port object, e.g. a test's stand-in, and on the Python core, which ignores it)."""
+        fd = _port_fd_of(ser)
+        timeouts = (ser.timeout, ser.write_timeout) if fd >= 0 else (None, None)
+        self._port_timeout_s, self._port_write_timeout_s = (
+            -1.0 if t is None else float(t) for t in timeouts)
+        self._port_fd = fd
+
     def _close_port(self) -> None:
+        self._port_fd = -1
         if self._ser is not None:
             with contextlib.suppress(Exception):
                 self._ser.close()
