@@ -42,13 +42,15 @@ SAN_RUN = LD_PRELOAD="$$($(CC) -print-file-name=libasan.so) $$($(CC) -print-file
   ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=halt_on_error=1:print_stacktrace=1
 
 # The DAQ driver's C core (drivers/_daqcore.c) under its tests: both cores compared on scripted
-# sessions and on fuzzed link bytes, and the driver's tests on it
+# sessions and on fuzzed link bytes, the driver's tests on it, and the emulator's over a pty (the
+# port's descriptor read and written in C: the plant read, lost and corrupted frames, a lost link)
 SAN_SO := build/san/_daqcore.so
 daqcore-san: $(STAMP)
 	@mkdir -p build/san
 	$(SAN_CC) -Ifirmware/include drivers/_daqcore.c firmware/src/proto.c -o $(SAN_SO)
 	$(SAN_RUN) GRIPPERD_DAQ_CORE_LIB=$(SAN_SO) $(BIN)/python -m pytest -p no:cacheprovider \
-	  tests/test_daq_core.py tests/test_daq.py
+	  tests/test_daq_core.py tests/test_daq.py tests/test_emulator.py \
+	  -k "not test_emulator or measures_the_delay or allocates or dropped or corrupted or disconnect"
 
 # The fused GRIP tick in C (gripperd/_gripcore.c) under its tests: bit for bit against the
 # generated Python step, fuzzed inputs, and the fused step's composition tests

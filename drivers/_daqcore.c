@@ -34,6 +34,15 @@
 #define DATA_MIN (24 + DAQ_CRC_SIZE)     /* a raw DATA frame without samples */
 #define DRIFT_ALLOWANCE 1e-3             /* drivers/daq.py DRIFT_ALLOWANCE */
 #define PORT_READ_MAX 4096               /* the most one read of the port's descriptor takes */
+#define CF_MAX 8                         /* the DATA frames of one read the steady refill keeps */
+
+/* A DATA frame kept in C: its first sample index, samples, channels and codes (the frame's
+ * int16 payload, len bytes). */
+typedef struct {
+    long long first, n, ch;
+    Py_ssize_t len;
+    uint8_t codes[DAQ_MAX_PAYLOAD];
+} CFrame;
 
 typedef struct {
     PyObject_HEAD
@@ -51,18 +60,16 @@ typedef struct {
     long long steady_refills; /* refills done by _refill_steady */
     char armed, arm_confirmed, measuring, skip_backlog, progress_pending, connected; /* bools */
     char has_rx_seq, has_expect;
-    /* the current frame's codes: cp (clen bytes) points into codes (a bytes object) or into one
-     * of cbuf, the frames the steady refill keeps here (a DATA frame's codes copied, no object;
-     * two, so that the frame read never overwrites the one still in use) */
+    /* the current frame's codes: cp (clen bytes) points into codes (a bytes object) or into a
+     * frame the steady refill kept here: cf[side], cf_n[side] of them (the frames of a read, no
+     * object; two sides: cf[cnext] the read's, cf[1 - cnext] the ones in use, so that a read
+     * never overwrites a frame still in use) */
     const uint8_t *cp;
     Py_ssize_t clen;
-    char cframe;  /* the last refill's frames are one frame kept here (c_*), not the list */
-    char direct;  /* on_data: a frame goes to cbuf[cnext], not to _in_frames */
-    char direct_got;
-    int cnext;
-    long long c_first, c_n, c_ch;
-    Py_ssize_t c_len;
-    uint8_t cbuf[2][DAQ_MAX_PAYLOAD];
+    char cframe;  /* the last refill's frames are the ones kept here (cf[1 - cnext]) */
+    char direct;  /* on_data: a frame goes to cf[cnext], not to _in_frames */
+    int cnext, cf_n[2];
+    CFrame cf[2][CF_MAX];
     /* the port's file descriptor when it is pyserial's own POSIX port (drivers/daq.py
      * _port_fd_of; -1: every read and write through the port object), its timeouts (s; < 0:
      * none), and the steady refill's read buffer */
@@ -145,7 +152,7 @@ static int as_ll(PyObject *v, long long *out) {
 
 /* The next frame of the last refill, or a refill (_refill: blocking for the next block). */
 static Py_ssize_t frame_count(Core *self) {
-    if (self->cframe) return 1;
+    if (self->cframe) return self->cf_n[1 - self->cnext];
     return self->frames != NULL && PyList_Check(self->frames) ? PyList_GET_SIZE(self->frames) : 0;
 }
 
@@ -157,13 +164,14 @@ static int next_frame(Core *self) {
         Py_DECREF(r);
         fi = 0;
     }
-    if (self->cframe && fi == 0) { /* the steady refill's frame, kept here */
-        self->fi = 0;
-        self->f0 = self->c_first;
-        self->fn = self->c_n;
-        self->ch = self->c_ch;
-        self->cp = self->cbuf[1 - self->cnext];
-        self->clen = self->c_len;
+    if (self->cframe && fi < frame_count(self)) { /* a frame the steady refill kept here */
+        const CFrame *f = &self->cf[1 - self->cnext][fi];
+        self->fi = fi;
+        self->f0 = f->first;
+        self->fn = f->n;
+        self->ch = f->ch;
+        self->cp = f->codes;
+        self->clen = f->len;
         self->blate = (double)(self->last - self->f0 - self->fn + 1) * self->period_s;
         return 0;
     }
@@ -423,14 +431,14 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
         int16_t c = daq_get_i16(p + 24 + 2 * i * ch);
         if (c == DAQ_CODE_MAX || c == DAQ_CODE_MIN) sat++;
     }
-    if (self->direct && !self->direct_got && 2 * k <= (long long)DAQ_MAX_PAYLOAD) {
-        /* the steady refill's frame: its codes copied here, no object */
-        memcpy(self->cbuf[self->cnext], p + 24, (size_t)(2 * k));
-        self->c_first = first;
-        self->c_n = n;
-        self->c_ch = ch;
-        self->c_len = (Py_ssize_t)(2 * k);
-        self->direct_got = 1;
+    if (self->direct && self->cf_n[self->cnext] < CF_MAX && 2 * k <= (long long)DAQ_MAX_PAYLOAD) {
+        /* a frame of the steady refill's read: its codes copied here, no object */
+        CFrame *f = &self->cf[self->cnext][self->cf_n[self->cnext]++];
+        memcpy(f->codes, p + 24, (size_t)(2 * k));
+        f->first = first;
+        f->n = n;
+        f->ch = ch;
+        f->len = (Py_ssize_t)(2 * k);
     } else {
         /* the codes as the frame holds them: one bytes object, no object per sample */
         PyObject *codes = PyBytes_FromStringAndSize((const char *)p + 24, (Py_ssize_t)(2 * k));
@@ -507,36 +515,47 @@ static PyObject *Core_on_data(Core *self, PyObject *raw_obj) {
     return on_data(self, (const uint8_t *)PyBytes_AS_STRING(raw_obj), PyBytes_GET_SIZE(raw_obj));
 }
 
-static int take(Core *self, const uint8_t *p, Py_ssize_t n) {
-    if (n < 2 || (size_t)(n - 1) > DAQ_MAX_ENCODED || p[n - 1] != 0 ||
-        memchr(p, 0, (size_t)(n - 1)) != NULL)
-        return 0;
-    uint8_t raw[DAQ_MAX_ENCODED];
-    memcpy(raw, p, (size_t)(n - 1));
-    int32_t len = daq_cobs_decode_inplace(raw, (size_t)(n - 1));
+/* One frame's wire bytes without the delimiter (n of them, no 0 among them) decoded into raw:
+ * its raw length when it is a whole, valid DATA frame (COBS, length, version, CRC), else 0. */
+static int32_t data_frame(const uint8_t *p, Py_ssize_t n, uint8_t raw[DAQ_MAX_ENCODED]) {
+    if (n < 1 || (size_t)n > DAQ_MAX_ENCODED) return 0;
+    memcpy(raw, p, (size_t)n);
+    int32_t len = daq_cobs_decode_inplace(raw, (size_t)n);
     if (len < (int32_t)DATA_MIN || raw[0] != DAQ_PROTOCOL_VERSION || raw[1] != DAQ_T_DATA ||
         daq_crc16(raw, (size_t)len - DAQ_CRC_SIZE, 0xFFFF) != daq_get_u16(raw + len - DAQ_CRC_SIZE))
         return 0;
+    return len;
+}
+
+/* 1 when the decoder holds no partial frame and is not discarding (a read may then be taken
+ * past it), 0 when it does, -1 with an exception. */
+static int decoder_idle(Core *self) {
     PyObject *dec = PyObject_GetAttr((PyObject *)self, s_decoder);
     if (dec == NULL) return -1;
     int result = -1;
     PyObject *buf = PyObject_GetAttr(dec, s_buf);
-    if (buf == NULL) goto done;
-    int discarding = attr_true(dec, s_discarding);
-    if (discarding < 0) goto done;
-    if (!PyBytes_Check(buf) || PyBytes_GET_SIZE(buf) != 0 || discarding) {
-        result = 0;
-        goto done;
+    if (buf != NULL) {
+        int discarding = attr_true(dec, s_discarding);
+        if (discarding >= 0)
+            result = PyBytes_Check(buf) && PyBytes_GET_SIZE(buf) == 0 && !discarding;
     }
-    self->pend_frames++;
-    PyObject *r = on_data(self, raw, len);
-    if (r == NULL) goto done;
-    Py_DECREF(r);
-    result = 1;
-done:
     Py_XDECREF(buf);
     Py_DECREF(dec);
     return result;
+}
+
+static int take(Core *self, const uint8_t *p, Py_ssize_t n) {
+    if (n < 2 || p[n - 1] != 0 || memchr(p, 0, (size_t)(n - 1)) != NULL) return 0;
+    uint8_t raw[DAQ_MAX_ENCODED];
+    int32_t len = data_frame(p, n - 1, raw);
+    if (len == 0) return 0;
+    int idle = decoder_idle(self);
+    if (idle <= 0) return idle;
+    self->pend_frames++;
+    PyObject *r = on_data(self, raw, len);
+    if (r == NULL) return -1;
+    Py_DECREF(r);
+    return 1;
 }
 
 static PyObject *Core_take(Core *self, PyObject *data) {
@@ -710,19 +729,28 @@ fail:
     return -1;
 }
 
-/* The frame kept in C as the tuple the lists hold: (first, n, channels, codes, None); side 0:
- * the one read (cbuf[cnext]), 1: the one in use (cbuf[1 - cnext]). */
-static PyObject *cframe_tuple(Core *self, int in_use) {
-    const uint8_t *b = self->cbuf[in_use ? 1 - self->cnext : self->cnext];
-    return Py_BuildValue("(LLLy#O)", self->c_first, self->c_n, self->c_ch, (const char *)b,
-                         self->c_len, Py_None);
+/* The frames kept in C on one side (in_use: the ones in use, else the read's) as the list the
+ * Python side holds: (first, n, channels, codes, None) each. */
+static PyObject *cframe_list(Core *self, int in_use) {
+    int side = in_use ? 1 - self->cnext : self->cnext;
+    PyObject *l = PyList_New(self->cf_n[side]);
+    for (int i = 0; l != NULL && i < self->cf_n[side]; i++) {
+        const CFrame *f = &self->cf[side][i];
+        PyObject *t = Py_BuildValue("(LLLy#O)", f->first, f->n, f->ch, (const char *)f->codes,
+                                    f->len, Py_None);
+        if (t == NULL) Py_CLEAR(l);
+        else PyList_SET_ITEM(l, i, t);
+    }
+    return l;
 }
 
-/* _use_frames for the one frame the steady refill kept in C (use_frames' steps for a list of
- * one: its backlog is 0). */
+/* _use_frames for the frames the steady refill kept in C (use_frames' steps). */
 static int use_cframe(Core *self) {
     PyObject *me = (PyObject *)self;
-    long long last = self->c_first + self->c_n - 1, backlog = 0, cur;
+    const CFrame *f = self->cf[self->cnext];
+    int nf = self->cf_n[self->cnext];
+    long long last = f[nf - 1].first + f[nf - 1].n - 1, cur;
+    long long backlog = last - f[0].first - f[0].n + 1;
     PyObject *st = PyObject_GetAttr(me, s_raw_stats);
     if (st == NULL) return -1;
     PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
@@ -754,7 +782,7 @@ static int use_cframe(Core *self) {
         bad = nk == NULL || as_ll(nk, &next_k) < 0;
         Py_XDECREF(nk);
         if (bad) return -1;
-        PyObject *off = PyLong_FromLongLong(next_k - self->c_first);
+        PyObject *off = PyLong_FromLongLong(next_k - f[0].first);
         if (off == NULL) return -1;
         Py_XSETREF(self->k_off, off);
     }
@@ -907,21 +935,48 @@ static int note_read(Core *self, Py_ssize_t got) {
  * is counted (_pump). */
 static int take_read(Core *self, const uint8_t *p, Py_ssize_t n, PyObject *data) {
     PyObject *me = (PyObject *)self;
-    self->direct = 1; /* a whole DATA frame: kept in C (cbuf), not as a tuple */
-    self->direct_got = 0;
-    int took = take(self, p, n);
-    self->direct = 0;
-    if (took < 0) {
-        if (!PyErr_ExceptionMatches(ProtocolError)) return -1;
-        PyErr_Clear();
-        PyObject *dec = PyObject_GetAttr(me, s_decoder), *dst = NULL;
-        if (dec != NULL) dst = PyObject_GetAttr(dec, s_stats);
-        int bad = dst == NULL ? -1 : add_count(dst, s_malformed, 1);
-        Py_XDECREF(dst);
-        Py_XDECREF(dec);
-        return bad;
+    /* whole, valid DATA frames only (at most CF_MAX), the decoder idle: each frame as the
+     * decoder would hand it on (_feed), into cf[cnext] */
+    uint8_t raws[CF_MAX][DAQ_MAX_ENCODED];
+    int32_t lens[CF_MAX];
+    int count = 0, whole = n > 0 && p[n - 1] == 0;
+    for (Py_ssize_t at = 0; whole && at < n;) {
+        const uint8_t *z = memchr(p + at, 0, (size_t)(n - at));
+        Py_ssize_t k = z - (p + at);
+        whole = count < CF_MAX && (lens[count] = data_frame(p + at, k, raws[count])) > 0;
+        count++;
+        at += k + 1;
     }
-    if (took) return 0;
+    int idle = whole ? decoder_idle(self) : 0;
+    if (idle < 0) return -1;
+    if (idle) {
+        self->direct = 1;
+        self->cf_n[self->cnext] = 0;
+        for (int i = 0; i < count; i++) {
+            self->pend_frames++;
+            PyObject *r = on_data(self, raws[i], lens[i]);
+            if (r != NULL) {
+                Py_DECREF(r);
+                continue;
+            }
+            if (!PyErr_ExceptionMatches(ProtocolError)) {
+                self->direct = 0;
+                return -1;
+            }
+            PyErr_Clear(); /* as _feed: counted, and on to the next frame */
+            PyObject *dec = PyObject_GetAttr(me, s_decoder), *dst = NULL;
+            if (dec != NULL) dst = PyObject_GetAttr(dec, s_stats);
+            int bad = dst == NULL ? -1 : add_count(dst, s_malformed, 1);
+            Py_XDECREF(dst);
+            Py_XDECREF(dec);
+            if (bad < 0) {
+                self->direct = 0;
+                return -1;
+            }
+        }
+        self->direct = 0;
+        return 0;
+    }
     PyObject *b = data != NULL ? Py_NewRef(data) : PyBytes_FromStringAndSize((const char *)p, n);
     if (b == NULL) return -1;
     int bad = call_method1(me, s_feed, b);
@@ -989,19 +1044,19 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
                       data) < 0)
             goto done;
     }
-    if (self->direct_got) {
-        self->direct_got = 0;
+    if (self->cf_n[self->cnext] > 0) { /* the read's frames, kept here */
         if (!self->skip_backlog) {
             if (use_cframe(self) < 0) goto done;
             self->steady_refills++;
             result = Py_NewRef(Py_True);
             goto done;
         }
-        /* a gap the read reported: the frame goes to the list, for the backlog's rules */
-        PyObject *t = cframe_tuple(self, 0);
-        int bad = t == NULL || self->in_frames == NULL || !PyList_Check(self->in_frames) ||
-                  PyList_Append(self->in_frames, t) < 0;
-        Py_XDECREF(t);
+        /* a gap the read reported: the frames go to the list, for the backlog's rules */
+        PyObject *l = cframe_list(self, 0);
+        int bad = l == NULL || self->in_frames == NULL || !PyList_Check(self->in_frames) ||
+                  PyList_SetSlice(self->in_frames, PY_SSIZE_T_MAX, PY_SSIZE_T_MAX, l) < 0;
+        Py_XDECREF(l);
+        self->cf_n[self->cnext] = 0;
         if (bad) {
             if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
             goto done;
@@ -1021,7 +1076,8 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
     self->steady_refills++;
     result = Py_NewRef(Py_True);
 done:
-    self->direct = self->direct_got = 0;
+    self->direct = 0;
+    self->cf_n[self->cnext] = 0; /* frames read and not used (an error): gone, as the list's */
     Py_XDECREF(data);
     Py_DECREF(now);
     Py_DECREF(ser);
@@ -1116,17 +1172,7 @@ static int Core_set_expect_idx(Core *self, PyObject *v, void *Py_UNUSED(c)) {
 /* _frames: the last refill's frames, a list of (first, n, channels, codes, None); the one frame
  * the steady refill kept in C as such a list (made when read: diagnostics and rare paths) */
 static PyObject *Core_get_frames(Core *self, void *Py_UNUSED(c)) {
-    if (self->cframe) {
-        PyObject *t = cframe_tuple(self, 1);
-        if (t == NULL) return NULL;
-        PyObject *l = PyList_New(1);
-        if (l == NULL) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyList_SET_ITEM(l, 0, t);
-        return l;
-    }
+    if (self->cframe) return cframe_list(self, 1);
     return self->frames != NULL ? Py_NewRef(self->frames) : PyList_New(0);
 }
 

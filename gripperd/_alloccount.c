@@ -3,14 +3,16 @@
  * A measuring tool for the tests and the bench (bench/devclock.py): "the bench path allocates
  * nothing in steady state" is a count of zero between start() and stop().  start() puts a hook
  * in front of the allocators of the three domains (PYMEM_DOMAIN_RAW, _MEM, _OBJ: the hook calls
- * the allocator it replaced, as tracemalloc does); every malloc, calloc and realloc is counted,
- * frees are not.  What CPython's free lists recycle (floats, small tuples) is no call and is not
+ * the allocator it replaced, as tracemalloc does); every malloc, calloc and realloc the thread
+ * that called start() makes is counted (another thread's, e.g. an in-process emulator's, is
+ * not), frees are not.  What CPython's free lists recycle (floats, small tuples) is no call and is not
  * counted: that is no allocation.  stop() puts the allocators back and returns the count.
  * pause() and resume() leave out what runs between them (a stand-in for the operating system's
  * side of a port, say); neither allocates.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#include <pthread.h>
 
 #define DOMAINS 3
 
@@ -19,22 +21,23 @@ static const PyMemAllocatorDomain domain[DOMAINS] = {PYMEM_DOMAIN_RAW, PYMEM_DOM
 static PyMemAllocatorEx saved[DOMAINS];
 static unsigned long long calls[DOMAINS];
 static int counting, paused;
+static pthread_t owner; /* the thread whose calls are counted */
 
 static void *hook_malloc(void *ctx, size_t size) {
     PyMemAllocatorEx *a = ctx;
-    if (!paused) calls[a - saved]++;
+    if (!paused && pthread_equal(pthread_self(), owner)) calls[a - saved]++;
     return a->malloc(a->ctx, size);
 }
 
 static void *hook_calloc(void *ctx, size_t nelem, size_t elsize) {
     PyMemAllocatorEx *a = ctx;
-    if (!paused) calls[a - saved]++;
+    if (!paused && pthread_equal(pthread_self(), owner)) calls[a - saved]++;
     return a->calloc(a->ctx, nelem, elsize);
 }
 
 static void *hook_realloc(void *ctx, void *ptr, size_t size) {
     PyMemAllocatorEx *a = ctx;
-    if (!paused) calls[a - saved]++;
+    if (!paused && pthread_equal(pthread_self(), owner)) calls[a - saved]++;
     return a->realloc(a->ctx, ptr, size);
 }
 
@@ -53,6 +56,7 @@ static PyObject *start(PyObject *Py_UNUSED(m), PyObject *Py_UNUSED(ignored)) {
         calls[d] = 0;
     }
     paused = 0;
+    owner = pthread_self();
     for (int d = 0; d < DOMAINS; d++) {
         PyMemAllocatorEx hook = {&saved[d], hook_malloc, hook_calloc, hook_realloc, hook_free};
         PyMem_SetAllocator(domain[d], &hook);

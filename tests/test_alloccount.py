@@ -72,3 +72,23 @@ def test_stop_puts_the_allocators_back_and_bad_calls_are_refused() -> None:
     # after stop nothing is counted: a new count starts from zero
     [bytes(100) for _ in range(100)]
     assert _count(lambda: None) == 0
+
+
+def test_another_threads_allocations_are_not_counted() -> None:
+    import threading
+
+    go, done = threading.Event(), threading.Event()
+
+    def other() -> None:
+        go.wait()
+        [bytes(100) for _ in range(10_000)]
+        done.set()
+
+    t = threading.Thread(target=other)
+    t.start()
+    ac.start()
+    go.set()
+    done.wait(30.0)  # this thread waits, allocating nothing, while the other allocates
+    n = ac.stop()
+    t.join()
+    assert done.is_set() and n < 100

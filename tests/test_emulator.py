@@ -3,20 +3,25 @@ the protocol, the simulated plant behind it, and the faults the link can have.""
 
 from __future__ import annotations
 
+import contextlib
+import gc
+import importlib.util
+import itertools
 import math
 import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gripperd.config import load_config
+from gripperd.drivers import daq_core, hal
 from gripperd.drivers import daq_protocol as dp
-from gripperd.drivers import hal
-from gripperd.drivers.daq import DaqReadout, DeviceClock, SerialDaq
+from gripperd.drivers.daq import DaqReadout, DeviceClock, PySerialDaq, SerialDaq
 from gripperd.drivers.daq_protocol import CODE_MAX, Opcode
 from gripperd.drivers.emulator import DaqEmulator
 from gripperd.drivers.hal import DriverError
@@ -42,12 +47,13 @@ def cfg():
 REALTIME_DELAY = 60
 
 
-def daq_for(emu: DaqEmulator, hv_max_V: float = 200.0, **kw) -> SerialDaq:
+def daq_for(emu: DaqEmulator, hv_max_V: float = 200.0, cls: type = SerialDaq,
+            **kw) -> SerialDaq:
     p = dict(port=emu.port, block_samples=4, output_delay_samples=0, watchdog_ms=500,
              delay_measure_samples=200, stall_timeout_s=0.5)
     p.update(kw)
-    return SerialDaq(DaqParams(**p), hv_max_V=hv_max_V, gain_V_per_V=GAIN,
-                     adc_range_V=(emu.adc_range[0], emu.adc_range[1]))
+    return cls(DaqParams(**p), hv_max_V=hv_max_V, gain_V_per_V=GAIN,
+               adc_range_V=(emu.adc_range[0], emu.adc_range[1]))
 
 
 def rig_for(daq: SerialDaq) -> hal.Rig:
@@ -76,10 +82,79 @@ def run_loop(rig: hal.Rig, n: int, volts=program):
 
 
 # ------------------------------------------------------------------ the loop through the pty
-@pytest.mark.parametrize("delay", [0, 2])
-def test_loop_through_the_emulator_measures_the_delay_and_matches_the_plant(cfg, delay):
+@contextlib.contextmanager
+def emulator_process(tmp_path: Path):
+    """`python -m gripperd.drivers.emulator --lockstep` in its own process; yields its port."""
+    link = tmp_path / "gripperd-daq"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gripperd.drivers.emulator", "--config", str(RIG), "--lockstep",
+         "--link", str(link), "--noise", "none"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        yield link, proc
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+
+
+def test_the_steady_refill_allocates_nothing_over_the_pty(cfg, tmp_path):
+    """The C core's steady state over pyserial's port (its descriptor, read and written in C):
+    no allocator call a block.  The emulator runs in its own process (in a thread of this one it
+    would share the interpreter's free lists).  What the loop makes besides is counted on the same
+    loop with stand-ins that allocate as the loop's own calls must (a new int a tick: the sample
+    index) and is taken off.  Through the port's methods (pyserial's read and write) the same
+    loop makes objects every block."""
+    if daq_core.CORE != "c" or importlib.util.find_spec("gripperd._alloccount") is None:
+        pytest.skip("the C core or the allocation counter is not built")
+    from gripperd import _alloccount as ac
+
+    with emulator_process(tmp_path) as (link, proc):
+        assert proc.stdout.readline().strip() == str(link)
+        daq = SerialDaq(cfg.hardware.daq.model_copy(update={"port": str(link)}), hv_max_V=200.0,
+                        gain_V_per_V=GAIN, adc_range_V=(0.0, 5.0))
+        daq.connect()
+        rig = rig_for(daq)
+        rig.amplifier.enable()
+        calls = rig.clock.wait, rig.readout.read_vout, rig.amplifier.write_voltage
+        stand_ins = itertools.count(10**6).__next__, (1.5).__float__, (30.0).__eq__
+
+        def count(wait, read, write) -> int:
+            gc.disable()
+            ac.start()
+            try:
+                for _ in range(250):
+                    for _ in range(4):
+                        wait()
+                        read()
+                        write(30.0)
+            finally:
+                n = ac.stop()
+                gc.enable()
+            return n
+
+        def blocks() -> int:
+            return count(*calls) - count(*stand_ins)
+
+        blocks()  # the steady state reached
+        steady0 = daq._steady_refills
+        extra_fd = blocks()
+        steady = daq._steady_refills - steady0
+        daq._port_fd = -1  # the same loop through pyserial's read and write
+        extra_methods = blocks()
+        rig.close()
+    assert steady >= 1000 // 4 // 8  # the refills were the steady ones (up to 8 frames a read)
+    assert extra_fd <= 25, extra_fd  # rare events only (a late-arrival count, say)
+    assert extra_methods >= steady, (extra_methods, steady)
+
+
+@pytest.mark.parametrize(("delay", "cls"), [(0, SerialDaq), (2, SerialDaq), (2, PySerialDaq)])
+def test_loop_through_the_emulator_measures_the_delay_and_matches_the_plant(cfg, delay, cls):
+    """On the C core (SerialDaq, where built) the steady refill reads and writes the pty's file
+    descriptor itself; on the Python core everything goes through pyserial: both read the same
+    plant."""
     with DaqEmulator(cfg, delay_samples=delay, lockstep=True, noise_profile="none") as emu:
-        daq = daq_for(emu)
+        daq = daq_for(emu, cls=cls)
         assert daq.connect() == delay
         assert daq.stats.delay_min_samples == daq.stats.delay_max_samples == delay
         rig = rig_for(daq)
@@ -89,8 +164,11 @@ def test_loop_through_the_emulator_measures_the_delay_and_matches_the_plant(cfg,
         rig.amplifier.enable()
         n = 2000
         ks, vout, mon, late = run_loop(rig, n)
+        fd, steady = daq._port_fd, getattr(daq, "_steady_refills", 0)
         rig.close()
         st = daq.stats
+    if cls is SerialDaq and daq_core.CORE == "c":  # pyserial's port: its descriptor, here
+        assert fd >= 0 and steady >= n // 4 // 8, (fd, steady)  # up to 8 frames a read
     assert list(ks) == list(range(n))
     # lockstep: no backlog beyond the start-up transient (a frame already in flight)
     assert not late[10:].any() and late.max() <= 4 * 50e-6
@@ -328,13 +406,7 @@ def test_limits_frame_clamps_in_the_firmware(cfg):
 
 # ------------------------------------------------------------------ `gripperd emulate`
 def test_main_prints_the_port_and_serves_it(tmp_path):
-    link = tmp_path / "gripperd-daq"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "gripperd.drivers.emulator", "--config", str(RIG), "--lockstep",
-         "--link", str(link), "--noise", "none"],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONPATH": str(ROOT)})
-    try:
+    with emulator_process(tmp_path) as (link, proc):
         line = proc.stdout.readline().strip()
         assert line == str(link) and os.path.islink(link)
         cfg = load_config(RIG)
@@ -343,10 +415,7 @@ def test_main_prints_the_port_and_serves_it(tmp_path):
         assert daq.connect() == cfg.hardware.daq.output_delay_samples  # the playout delay
         assert daq.info.name == "gripperd-emu" and daq.info.sample_rate_Hz == 20000
         daq.close()
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        rc = proc.wait(timeout=10)
-    assert rc == 0 and not os.path.exists(link)
+    assert proc.returncode == 0 and not os.path.exists(link)
 
 
 def test_emulator_refuses_bad_configure_and_unknown_opcode(cfg):
