@@ -324,6 +324,45 @@ def run_stamped(engine: Any, n: int, held: list[int] | None = None) -> np.ndarra
     return np.diff(np.array(stamps, dtype=np.int64))
 
 
+def count_allocations(engine: Any, n: int, link: Any = None) -> float | None:
+    """Allocator calls a tick over ``n`` ticks of ``engine`` (gripperd/_alloccount.c: this
+    thread's, the collector off); with ``link``, its read and write left out (the scripted link
+    stands in for the operating system's side of a port).  None without the counter."""
+    try:
+        from gripperd import _alloccount as ac
+    except ImportError:
+        return None
+    inner = (link.read, link.write) if link is not None else None
+    if inner is not None:
+        def read(size: int = 1) -> bytes:
+            ac.pause()
+            try:
+                return inner[0](size)
+            finally:
+                ac.resume()
+
+        def write(data: bytes) -> int:
+            ac.pause()
+            try:
+                return inner[1](data)
+            finally:
+                ac.resume()
+
+        link.read, link.write = read, write
+    gc.disable()
+    try:
+        ac.start()
+        try:
+            engine.run(n)
+        finally:
+            calls = ac.stop()
+    finally:
+        gc.enable()
+        if inner is not None:
+            del link.read, link.write  # the class's methods again
+    return calls / n
+
+
 def figures(ns: np.ndarray) -> dict[str, float]:
     q = np.percentile(ns, [50, 99, 99.9])
     return {"p50_s": q[0] * 1e-9, "p99_s": q[1] * 1e-9, "p999_s": q[2] * 1e-9,
@@ -349,7 +388,7 @@ def bench_null(cfg: Config, n: int, blocks: tuple[int, ...] = (1, 4, 20)) -> dic
     ns = run_stamped(eng, n, held)
     run_stamped(eng, n // 10, held)  # held again: the growth of a tenth as many ticks
     out = {"tick": figures(ns), "block": {blk: figures(per_block(ns, blk, 0)) for blk in blocks},
-           "held_blocks": held}
+           "held_blocks": held, "allocs_per_tick": count_allocations(eng, n // 2)}
     assert eng.sup.state == State.GRIP
     return out
 
@@ -377,12 +416,14 @@ def bench_scripted(cfg: Config, n: int, block: int, daq_mod: Any = None,
     phase = (block - daq._j - 1) % block if hasattr(daq, "_j") else (block - daq._i - 1) % block
     ns = run_stamped(eng, n, held)
     run_stamped(eng, n // 10, held)  # held again: the growth of a tenth as many ticks
+    allocs = count_allocations(eng, n // 2, link)
     st = daq.stats
     assert eng.sup.state == State.GRIP, (State(eng.sup.state).name, eng.sup.fault.name)
     assert eng.driver_errors == 0 and st.lost_samples == 0
     return {"block": block, "tick": figures(ns), "block_tick": figures(per_block(ns, block, phase)),
             "output_frames": st.output_frames, "late_ticks": eng.late_ticks,
-            "armed": daq.armed, "crc_errors": st.crc_errors, "held_blocks": held}
+            "armed": daq.armed, "crc_errors": st.crc_errors, "held_blocks": held,
+            "allocs_per_tick": allocs}
 
 
 def baseline_daq(rev: str = BASELINE_REV) -> Any | None:
@@ -461,12 +502,15 @@ def bench_emulator(n: int, block: int) -> dict[str, Any]:
             t0 = time.perf_counter()
             ns = run_stamped(eng, n)
             wall = time.perf_counter() - t0
+            allocs = count_allocations(eng, n // 2)
             st = daq.stats
             return {"block": block, "tick": figures(ns),
                     "block_tick": figures(per_block(ns, block, phase)),
                     "ticks_per_s": n / wall, "lost_samples": st.lost_samples,
                     "crc_errors": st.crc_errors, "driver_errors": eng.driver_errors,
-                    "state": State(eng.sup.state).name}
+                    "state": State(eng.sup.state).name, "allocs_per_tick": allocs,
+                    "port_fd": daq._port_fd >= 0, "steady_refills": daq._steady_refills,
+                    "reads": st.reads}
         finally:
             with contextlib.suppress(Exception):
                 daq.close()

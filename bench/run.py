@@ -716,9 +716,45 @@ def _held_memory(h0: dict) -> list[str]:
             + ", ".join(f"{a:+,} and {b:+,} blocks at {blk}-sample blocks"
                         for blk, (a, b) in extra.items()) + ". "
             + ("The longer run holds more: the driver's memory grows." if growth else
-               "About the same after either: the driver holds a few objects of its state, and "
-               "what it allocates per block (a DATA frame's tuple and bytes, the OUTPUT frame's "
-               "bytes) and per tick (its floats) is freed again.")]
+               "About the same after either: the driver holds a few objects of its state and "
+               "nothing more (what it allocates, below, is freed again).")]
+
+
+def _allocations(h0: dict, emu: dict) -> list[str]:
+    """Allocator calls a tick on each path, and the driver's beyond the null rig a block."""
+    null = h0["null"].get("allocs_per_tick")
+    if null is None:
+        return ["", "Allocations: not measured (gripperd._alloccount is not built)."]
+    L = ["", "Allocations in steady state: calls into the interpreter's allocators a tick, "
+         "counted by `gripperd/_alloccount.c` in the loop's thread (what CPython's free lists "
+         "recycle, floats and small tuples, is no call), over the ticks after the measured run; "
+         "the scripted link's own read and write left out (they stand in for the operating "
+         "system's side of a port). *The driver's, a block*: beyond the null rig's, times the "
+         "block size.", "",
+         "| path | calls a tick | the driver's, a block |", "|---|---|---|",
+         f"| null rig (the loop without plant or driver) | {null:.3f} | |"]
+    for name, key in (("scripted link, default core", "scripted"),
+                      ("scripted link, Python core", "python_core")):
+        for blk, r in h0.get(key, {}).items():
+            a = r.get("allocs_per_tick")
+            if a is not None:
+                L.append(f"| {name}, {blk}-sample blocks | {a:.3f} | {(a - null) * blk:.2f} |")
+    for blk, e in emu.items():
+        a = e.get("allocs_per_tick") if "error" not in e else None
+        if a is not None:
+            how = ("the port's descriptor read and written in C" if e.get("port_fd")
+                   else "through pyserial's read and write")
+            L.append(f"| lockstep emulator over a pty ({how}), {blk}-sample blocks | {a:.3f} | "
+                     f"{(a - null) * blk:.2f} |")
+    L += ["", "On the C core the steady refill makes no object: the counters of a block are "
+          "kept in C until the stats are read, the DATA frames of a read are kept in C, and "
+          "pyserial's POSIX port is read and written through its descriptor. On the scripted "
+          "link one call a block is left, the OUTPUT frame's bytes handed to the link's `write` "
+          "(a port object's API takes bytes). The null rig's own calls a tick are the "
+          "interpreter's ints above 256 (the tick index the clock returns, the telemetry "
+          "row's sequence number and offset, the supervisor's tick count) and the telemetry "
+          "row's argument list: the floor of a loop in Python."]
+    return L
 
 
 def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
@@ -814,6 +850,7 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
         L.append(f"| {blk} | {fmt_us(t['p50_s'])} / {fmt_us(t['p99_s'])} / {fmt_us(t['p999_s'])} /"
                  f" {fmt_us(t['max_s'])} | {fmt_us(bt['p50_s'])} / {fmt_us(bt['p99_s'])} | "
                  f"{e['ticks_per_s']:,.0f} | {e['lost_samples']} / {e['crc_errors']} |")
+    L += _allocations(h0, emu)
     return L
 
 

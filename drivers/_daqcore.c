@@ -629,33 +629,54 @@ static PyObject *ser_read(PyObject *ser, Py_ssize_t n) {
     return r;
 }
 
-/* SerialDaq._read(block=True): what the port holds, or the first byte and what came with it;
- * the count, the time of it. */
-static PyObject *link_read(Core *self, PyObject *ser) {
-    PyObject *me = (PyObject *)self, *data = NULL;
-    Py_ssize_t n;
+/* bytes ``b`` of a read (checked to fit) appended to rbuf at ``at``; the new length */
+static Py_ssize_t rbuf_put(Core *self, Py_ssize_t at, PyObject *b) {
+    Py_ssize_t n = PyBytes_GET_SIZE(b);
+    memcpy(self->rbuf + at, PyBytes_AS_STRING(b), (size_t)n);
+    return at + n;
+}
+
+/* SerialDaq._read(block=True) through the port object's methods: what the port holds, or the
+ * first byte and what came with it, into rbuf (copied: no object made of the two); the count,
+ * the time of it.  A read longer than rbuf is returned as the port's bytes in *big (rbuf
+ * unused), for the decoder. */
+static Py_ssize_t link_read(Core *self, PyObject *ser, PyObject **big) {
+    PyObject *me = (PyObject *)self, *data = NULL, *more = NULL;
+    Py_ssize_t n, got = -1;
+    *big = NULL;
     if (in_waiting(ser, &n) < 0) goto port;
-    if (n) {
-        if ((data = ser_read(ser, n)) == NULL) goto port;
-    } else {
-        if ((data = ser_read(ser, 1)) == NULL) goto port;
+    if ((data = ser_read(ser, n ? n : 1)) == NULL) goto port;
+    if (!n) {
         if (in_waiting(ser, &n) < 0) goto port;
-        if (n) {
-            PyObject *more = ser_read(ser, n);
-            if (more == NULL) goto port;
-            Py_SETREF(data, PyNumber_Add(data, more));
-            Py_DECREF(more);
-            if (data == NULL) goto port;
-        }
+        if (n && (more = ser_read(ser, n)) == NULL) goto port;
     }
-    int got = PyObject_IsTrue(data);
-    if (got < 0 || note_read(self, got) < 0) goto fail;
-    return data;
+    int bytes = PyBytes_Check(data) && (more == NULL || PyBytes_Check(more));
+    Py_ssize_t total = bytes ? PyBytes_GET_SIZE(data) + (more ? PyBytes_GET_SIZE(more) : 0) : 0;
+    if (!bytes || total > (Py_ssize_t)sizeof self->rbuf) { /* rare: the port's data, joined */
+        *big = more == NULL ? Py_NewRef(data) : PyNumber_Add(data, more);
+        if (*big == NULL) goto fail;
+        int full = PyObject_IsTrue(*big);
+        if (full < 0) {
+            Py_CLEAR(*big);
+            goto fail;
+        }
+        got = 0;
+        total = full;
+    } else {
+        got = rbuf_put(self, 0, data);
+        if (more != NULL) got = rbuf_put(self, got, more);
+    }
+    if (note_read(self, total) < 0) {
+        Py_CLEAR(*big);
+        got = -1;
+    }
+    goto fail; /* the port's objects released */
 port:
     port_error(me, 0);
 fail:
+    Py_XDECREF(more);
     Py_XDECREF(data);
-    return NULL;
+    return got;
 }
 
 /* SerialDaq._use_frames without a backlog to skip: the frames read become the ones the next
@@ -1036,13 +1057,15 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
         data = output_frame(self, seq, self->q_first, n);
         if (data == NULL) goto done;
         if (link_write(self, ser, data) < 0) goto done;
-        /* the blocking read, and its DATA frame */
-        Py_SETREF(data, link_read(self, ser));
-        if (data == NULL) goto done;
-        if (PyBytes_Check(data) && PyBytes_GET_SIZE(data) > 0 &&
-            take_read(self, (const uint8_t *)PyBytes_AS_STRING(data), PyBytes_GET_SIZE(data),
-                      data) < 0)
+        Py_CLEAR(data);
+        /* the blocking read, and its DATA frames */
+        Py_ssize_t got = link_read(self, ser, &data);
+        if (got < 0) goto done;
+        if (data != NULL) { /* longer than rbuf: the decoder's */
+            if (call_method1(me, s_feed, data) < 0) goto done;
+        } else if (got > 0 && take_read(self, self->rbuf, got, NULL) < 0) {
             goto done;
+        }
     }
     if (self->cf_n[self->cnext] > 0) { /* the read's frames, kept here */
         if (!self->skip_backlog) {

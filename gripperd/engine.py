@@ -56,7 +56,7 @@ class LoopEngine:
         ifm = rig.interferometer.read_displacement
         tick = sup.tick
         buf, rows = tel.buf, tel.rows
-        pack_into, row_size = tel.row.pack_into, tel.row.size
+        pack_into, offsets = tel.row.pack_into, tel.offsets
         s, n = self.comp.s, self.comp.n
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = rig.clock.late_after_s
@@ -66,12 +66,15 @@ class LoopEngine:
         t_wake = now()
         fill = tel.fill
         ticks0 = self.ticks
+        # the sample published this tick, as a float (the row is doubles): a float is recycled by
+        # the interpreter's free list, an int above 256 is a new object every tick
+        seq, last = float(ticks0 - 1), float(ticks0 + max_ticks - 1)
+        next_check = seq + check_every
         if compute is not None:  # the histogram's add, inlined (a method call is ~0.2 us)
             c_counts, c_bin, c_last = compute.counts, compute.bin_ns, compute.last
             c_max, c_total = compute.max_ns, compute.total_ns
-        done = 0
-        while done < max_ticks:
-            done += 1
+        while seq < last:
+            seq += 1.0
             try:
                 k = wait()
                 if compute is not None:
@@ -86,7 +89,7 @@ class LoopEngine:
                 sup.fail(Fault.DRIVER)
                 with contextlib.suppress(DriverError):
                     write(0.0)
-                k, vout, v, f_ifm = ticks0 + done - 1, float("nan"), 0.0, float("nan")
+                k, vout, v, f_ifm = seq, float("nan"), 0.0, float("nan")
             if paced:
                 if lateness() > late_limit:
                     self.late_ticks += 1
@@ -97,7 +100,7 @@ class LoopEngine:
                     self.consecutive_late = 0
             # seq counts the samples published (no holes: a missing seq is a lost sample);
             # t_s is the clock's tick, so a skipped deadline shows as a jump in t_s
-            pack_into(buf, fill * row_size, ticks0 + done - 1, k * period, sup.state, vout,
+            pack_into(buf, offsets[fill], seq, k * period, sup.state, vout,
                       sup.force_meas, sup.force_est, f_ifm, sup.reference, v, *s[:n])
             fill += 1
             if fill == rows:
@@ -111,13 +114,15 @@ class LoopEngine:
                 c_total += dt_ns
                 if dt_ns > c_max:
                     c_max = dt_ns
-            if until is not None and done % check_every == 0:
+            if until is not None and seq == next_check:
+                next_check += check_every
                 tel.fill = fill
-                self.ticks = ticks0 + done
+                self.ticks = int(seq) + 1
                 if until():
                     break
         tel.fill = fill
-        self.ticks = ticks0 + done
+        self.ticks = int(seq) + 1
+        done = self.ticks - ticks0
         if compute is not None:
             compute.n += done
             compute.max_ns, compute.total_ns = c_max, c_total

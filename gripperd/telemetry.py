@@ -44,6 +44,7 @@ class TelemetryBuffer:
         self.dtype = block_dtype(n_states)
         self.row = struct.Struct(f"<{self.width}d")
         self.buf = bytearray(self.row.size * rows)
+        self.offsets = [i * self.row.size for i in range(rows)]  # of each row in buf
         self.fill = 0
         self.sink = sink
 

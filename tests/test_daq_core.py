@@ -339,3 +339,88 @@ def test_any_bytes_from_the_link_fare_alike_on_both_cores(chunks):
         result.append((seen, _frames(d._in_frames), d.stats.as_dict(), vars(d.decoder.stats).copy(),
                        d._rx_seq, d._expect_idx, d._t_ref, d.device_flags, d.armed))
     assert result[0] == result[1]
+
+
+def test_the_descriptor_is_used_for_pyserials_own_port_only():
+    """The C core reads and writes the descriptor of pyserial's POSIX port only; a subclass that
+    overrides the port's methods, or any other port object, is used through its methods."""
+    import pty
+
+    master, slave = pty.openpty()
+    ports = []
+    try:
+        name = os.ttyname(slave)
+        plain = serial.Serial(name, timeout=0.01)
+        ports.append(plain)
+
+        class Logged(serial.Serial):
+            def write(self, data):
+                return super().write(data)
+
+        logged = Logged(name, timeout=0.01)
+        ports.append(logged)
+        assert daq._port_fd_of(plain) == plain.fd >= 0
+        assert daq._port_fd_of(logged) == -1
+        assert daq._port_fd_of(FakeFirmware()) == -1
+        plain.close()
+        assert daq._port_fd_of(plain) == -1  # closed: no descriptor
+    finally:
+        for p in ports:
+            p.close()
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.skipif(daq_core.CORE != "c", reason="the C core is not built")
+def test_the_steady_refill_makes_one_object_a_block_on_a_port_object():
+    """On a port object (no descriptor: here the in-process firmware, its own read and write
+    left out of the count), the C core's steady refill makes one object a block, the OUTPUT
+    frame's bytes handed to the port's write; the DATA frames of a read are kept in C (1, 2 and 4
+    frames a read).  The loop's own calls are counted with stand-ins and taken off."""
+    ac = pytest.importorskip("gripperd._alloccount")
+    import gc
+    import itertools
+
+    for frames in (1, 2, 4):
+        d, clock, amp, fw = _writing("c", 4, 2, 40)
+        fw.frames_per_read = frames
+        inner_read, inner_write = fw.read, fw.write
+
+        def read(size=1, _read=inner_read):
+            ac.pause()
+            try:
+                return _read(size)
+            finally:
+                ac.resume()
+
+        def write(data, _write=inner_write):
+            ac.pause()
+            try:
+                return _write(data)
+            finally:
+                ac.resume()
+
+        fw.read, fw.write = read, write
+
+        def count(wait, read_vout, write_voltage):
+            gc.disable()
+            ac.start()
+            try:
+                for _ in range(200):
+                    for _ in range(4):
+                        wait()
+                        read_vout()
+                        write_voltage(10.0)
+            finally:
+                n = ac.stop()
+                gc.enable()
+            return n
+
+        calls = clock.wait, daq.DaqReadout(d).read_vout, amp.write_voltage
+        stand_ins = itertools.count(10**6).__next__, (1.5).__float__, (10.0).__eq__
+        count(*calls)  # the steady state reached
+        refills0, steady0 = d.stats.reads, d._steady_refills
+        extra = count(*calls) - count(*stand_ins)
+        refills, steady = d.stats.reads - refills0, d._steady_refills - steady0
+        assert steady == refills == 800 // (4 * frames), (frames, steady, refills)
+        assert extra == refills, (frames, extra, refills)  # the OUTPUT frame's bytes
