@@ -12,7 +12,11 @@
  * refill's control flow) stays Python and calls in here, or is called from here for what is
  * rare (``_next_frame`` when a frame is used up, ``_device_state`` when the device's state
  * changes).  Counters are the driver's ``DaqStats`` attributes, incremented through the object
- * (only on the paths where they change).
+ * (only on the paths where they change), except the per-block ones, kept here until ``stats``
+ * is read.  The refill's steady state (``_refill_steady``) makes no Python object: the DATA
+ * frames of its read are kept here (``CFrame``), and pyserial's POSIX port is read and written
+ * through its file descriptor with the system calls pyserial makes (``_port_fd``, set by the
+ * driver: drivers/daq.py ``_port_fd_of``).
  *
  * The state the Python side reads and writes is in members under the Python names (``_j``,
  * ``_f0``, ``cur_id``, ``vout``, ...): Python code and this code share one copy.
