@@ -750,10 +750,10 @@ def _allocations(h0: dict, emu: dict) -> list[str]:
           "kept in C until the stats are read, the DATA frames of a read are kept in C, and "
           "pyserial's POSIX port is read and written through its descriptor. On the scripted "
           "link one call a block is left, the OUTPUT frame's bytes handed to the link's `write` "
-          "(a port object's API takes bytes). The null rig's own calls a tick are the "
-          "interpreter's ints above 256 (the tick index the clock returns, the telemetry "
-          "row's sequence number and offset, the supervisor's tick count) and the telemetry "
-          "row's argument list: the floor of a loop in Python."]
+          "(a port object's API takes bytes). The null rig's own call a tick is the sample "
+          "index its clock returns, an int above 256 (the HAL's `Clock.wait` returns an int; "
+          "the device clock's is the same call): the counts the loop keeps itself are floats, "
+          "which the interpreter's free list recycles."]
     return L
 
 

@@ -56,8 +56,8 @@ class LoopEngine:
         ifm = rig.interferometer.read_displacement
         tick = sup.tick
         buf, rows = tel.buf, tel.rows
-        pack_into, offsets = tel.row.pack_into, tel.offsets
-        s, n = self.comp.s, self.comp.n
+        pack, offsets = tel.pack, tel.offsets
+        s = self.comp.s
         k_ifm, period = self.k_ifm, self.period_s
         late_limit = rig.clock.late_after_s
         late_fault = self.cfg.loop.late_ticks_fault
@@ -100,8 +100,8 @@ class LoopEngine:
                     self.consecutive_late = 0
             # seq counts the samples published (no holes: a missing seq is a lost sample);
             # t_s is the clock's tick, so a skipped deadline shows as a jump in t_s
-            pack_into(buf, offsets[fill], seq, k * period, sup.state, vout,
-                      sup.force_meas, sup.force_est, f_ifm, sup.reference, v, *s[:n])
+            pack(buf, offsets[fill], seq, k * period, sup.state, vout, sup.force_meas,
+                 sup.force_est, f_ifm, sup.reference, v, s)
             fill += 1
             if fill == rows:
                 tel.fill = fill

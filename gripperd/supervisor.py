@@ -126,7 +126,7 @@ class Supervisor:
         self.approach_target = self.v0
         self.open_loop = False
         self.hold_dv = 0.0
-        self.tick_index = 0
+        self.tick_index = 0.0  # a float: an int above 256 would be a new object every tick
         self.events: deque[tuple[int, str, str]] = deque(maxlen=4096)
 
     # ------------------------------------------------------------------ the compensator
@@ -200,7 +200,7 @@ class Supervisor:
         return float(force_N)
 
     def _to(self, state: int, why: str) -> None:
-        self.events.append((self.tick_index, State(state).name, why))
+        self.events.append((int(self.tick_index), State(state).name, why))
         if state != _GRIP:
             self.reference = 0.0
             self.force_est = math.nan
@@ -334,13 +334,13 @@ class Supervisor:
         self.input_map, self._grip_step, self._step_counts = imap, step, counts
         self.v0 = float(grid)
         self.approach_target = float(grid)
-        self.events.append((self.tick_index, "APPROACH",
+        self.events.append((int(self.tick_index), "APPROACH",
                             f"ball felt at {v:.2f} V, touch ~{touch:.2f} V: grip at {grid} V"))
 
     # ------------------------------------------------------------------ the tick
     def tick(self, vout: float) -> float:
         """One tick: given Vout, the voltage to command for the next interval."""
-        self.tick_index += 1
+        self.tick_index += 1.0
         if not (self.vout_lo < vout < self.vout_hi):
             if self.state not in (_ESTOP, _FAULT):
                 self._latch(_FAULT, Fault.NONFINITE if vout != vout else Fault.SENSOR_SATURATED,

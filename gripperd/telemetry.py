@@ -31,6 +31,19 @@ def field_names(n_states: int) -> tuple[str, ...]:
     return tuple(name for name, _ in BASE_FIELDS) + tuple(f"x{i}" for i in range(n_states))
 
 
+def row_packer(pack_into: Callable[..., None], n_states: int) -> Callable[..., None]:
+    """``pack(buf, offset, seq, t, state, vout, f_meas, f_est, f_ifm, reference, v, s)``: one
+    row packed with ``pack_into``, the state read as ``s[0] .. s[n_states - 1]`` from the list
+    ``s`` itself (generated once: no slice of ``s`` and no argument tuple a tick, each an
+    allocation)."""
+    state = "".join(f", s[{i}]" for i in range(n_states))
+    src = (f"def pack(buf, off, seq, t, st, vout, fm, fe, fi, ref, v, s):\n"
+           f"    pack_into(buf, off, seq, t, st, vout, fm, fe, fi, ref, v{state})\n")
+    ns: dict[str, object] = {"pack_into": pack_into}
+    exec(compile(src, f"<telemetry row of {n_states} states>", "exec"), ns)  # noqa: S102
+    return ns["pack"]  # type: ignore[return-value]
+
+
 def block_dtype(n_states: int) -> np.dtype:
     return np.dtype([(name, "<f8") for name in field_names(n_states)])
 
@@ -45,6 +58,7 @@ class TelemetryBuffer:
         self.row = struct.Struct(f"<{self.width}d")
         self.buf = bytearray(self.row.size * rows)
         self.offsets = [i * self.row.size for i in range(rows)]  # of each row in buf
+        self.pack = row_packer(self.row.pack_into, n_states)
         self.fill = 0
         self.sink = sink
 
