@@ -288,12 +288,14 @@ def frozen_gc():
         gc.unfreeze()
 
 
-def run_stamped(engine: Any, n: int, held: list[int] | None = None) -> np.ndarray:
+def run_stamped(engine: Any, n: int, held: list[int] | None = None,
+                collect: bool = True) -> np.ndarray:
     """Run ``n`` ticks with a time stamp at every entry of the clock's ``wait``; returns the n
     whole-tick durations in ns (stamp i+1 - stamp i).  The collector is frozen and off, as in
-    the daemon.  ``held``: gets the memory blocks allocated and still held after the run
-    (``sys.getallocatedblocks``: the stamps, the telemetry blocks, and whatever the rig
-    kept)."""
+    the daemon (``collect`` False: the caller did that, and the collector's pause would come
+    between two ticks of a device that watches the host).  ``held``: gets the memory blocks
+    allocated and still held after the run (``sys.getallocatedblocks``: the stamps, the
+    telemetry blocks, and whatever the rig kept)."""
     rig = engine.rig
     inner = rig.clock.wait
     stamps = [0] * (n + 1)
@@ -313,7 +315,7 @@ def run_stamped(engine: Any, n: int, held: list[int] | None = None) -> np.ndarra
 
     engine.rig = Rig(Stamped(), rig.readout, rig.amplifier, rig.interferometer, name=rig.name)
     try:
-        with frozen_gc():
+        with frozen_gc() if collect else contextlib.nullcontext():
             blocks = sys.getallocatedblocks()
             engine.run(n)
             stamps[n] = now()
@@ -496,19 +498,21 @@ def bench_emulator(n: int, block: int) -> dict[str, Any]:
         try:
             eng.rig = rig
             eng.sup.amp = rig.amplifier
-            rig.amplifier.enable()
-            run_stamped(eng, n // 10)
-            phase = (block - daq._j - 1) % block
-            t0 = time.perf_counter()
-            ns = run_stamped(eng, n)
-            wall = time.perf_counter() - t0
-            allocs = count_allocations(eng, n // 2)
+            with frozen_gc():  # once, before HV is armed: the firmware's watchdog watches the gaps
+                rig.amplifier.enable()
+                run_stamped(eng, n // 10, collect=False)
+                phase = (block - daq._j - 1) % block
+                t0 = time.perf_counter()
+                ns = run_stamped(eng, n, collect=False)
+                wall = time.perf_counter() - t0
+                allocs = count_allocations(eng, n // 2)
             st = daq.stats
             return {"block": block, "tick": figures(ns),
                     "block_tick": figures(per_block(ns, block, phase)),
                     "ticks_per_s": n / wall, "lost_samples": st.lost_samples,
                     "crc_errors": st.crc_errors, "driver_errors": eng.driver_errors,
-                    "state": State(eng.sup.state).name, "allocs_per_tick": allocs,
+                    "state": State(eng.sup.state).name, "fault": eng.sup.fault.name,
+                    "driver_error": eng.last_driver_error, "allocs_per_tick": allocs,
                     "port_fd": daq._port_fd >= 0, "steady_refills": daq._steady_refills,
                     "reads": st.reads}
         finally:

@@ -841,15 +841,19 @@ def _bench_path(h0: dict, sprd: dict, emu: dict) -> list[str]:
     L += ["", "Lockstep emulator over a pty (`gripperd emulate --lockstep`, its own process: "
           "its plant, firmware core and pty I/O are in every tick), once:", "",
           "| block | tick p50 / p99 / p99.9 / max (µs) | per block p50 / p99 (µs) | ticks/s | "
-          "lost / CRC errors |", "|---|---|---|---|---|"]
+          "lost / CRC errors | state at the end |", "|---|---|---|---|---|---|"]
     for blk, e in emu.items():
         if "error" in e:
-            L.append(f"| {blk} | {e['error']} | | | |")
+            L.append(f"| {blk} | {e['error']} | | | | |")
             continue
         t, bt = e["tick"], e["block_tick"]
+        state = e.get("state", "?")
+        if e.get("driver_errors"):  # the run is not the loop's steady state: say what broke it
+            state += f" ({e.get('fault', '?')}: {e.get('driver_error')})"
         L.append(f"| {blk} | {fmt_us(t['p50_s'])} / {fmt_us(t['p99_s'])} / {fmt_us(t['p999_s'])} /"
                  f" {fmt_us(t['max_s'])} | {fmt_us(bt['p50_s'])} / {fmt_us(bt['p99_s'])} | "
-                 f"{e['ticks_per_s']:,.0f} | {e['lost_samples']} / {e['crc_errors']} |")
+                 f"{e['ticks_per_s']:,.0f} | {e['lost_samples']} / {e['crc_errors']} | "
+                 f"{state} |")
     L += _allocations(h0, emu)
     return L
 

@@ -368,6 +368,24 @@ static int note_flag(PyObject *st, long flags, long bit, PyObject *name) {
     return (flags & bit) ? add_count(st, name, 1) : 0;
 }
 
+static PyObject *cframe_list(Core *self, int in_use);
+
+/* The frames of the read kept in C so far appended to _in_frames; the rest of the read goes
+ * there too (direct off). */
+static int spill_cframes(Core *self) {
+    PyObject *l = cframe_list(self, 0);
+    int bad = l == NULL || self->in_frames == NULL || !PyList_Check(self->in_frames) ||
+              PyList_SetSlice(self->in_frames, PY_SSIZE_T_MAX, PY_SSIZE_T_MAX, l) < 0;
+    Py_XDECREF(l);
+    if (bad) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
+        return -1;
+    }
+    self->cf_n[self->cnext] = 0;
+    self->direct = 0;
+    return 0;
+}
+
 /* _on_data(raw): a checked raw DATA frame (Decoder.feed_raw): the device state, the sample
  * index's continuity, the frame queued as (first, n, channels, codes, None) with its codes as
  * the frame's int16 payload (bytes: no object per sample; PyCore keeps tuples), the
@@ -386,6 +404,9 @@ static PyObject *on_data(Core *self, const uint8_t *p, Py_ssize_t size) {
     {
         if ((self->armed && (flags & DAQ_F_WATCHDOG_TRIPPED)) ||
             (self->arm_confirmed && !(flags & DAQ_F_ARMED))) {
+            /* Python runs here: the frames of this read kept in C so far go to the list
+             * first, and the rest of the read too, where the decoder's path has them */
+            if (self->direct && spill_cframes(self) < 0) goto done;
             PyObject *r = PyObject_CallMethod(me, "_device_state", "Ll", seq, flags);
             if (r == NULL) goto done;
             Py_DECREF(r);
@@ -1079,15 +1100,7 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
             goto done;
         }
         /* a gap the read reported: the frames go to the list, for the backlog's rules */
-        PyObject *l = cframe_list(self, 0);
-        int bad = l == NULL || self->in_frames == NULL || !PyList_Check(self->in_frames) ||
-                  PyList_SetSlice(self->in_frames, PY_SSIZE_T_MAX, PY_SSIZE_T_MAX, l) < 0;
-        Py_XDECREF(l);
-        self->cf_n[self->cnext] = 0;
-        if (bad) {
-            if (!PyErr_Occurred()) PyErr_SetString(PyExc_RuntimeError, "DAQ core: no frame list");
-            goto done;
-        }
+        if (spill_cframes(self) < 0) goto done;
     }
     if (self->in_frames == NULL || !PyList_Check(self->in_frames) ||
         PyList_GET_SIZE(self->in_frames) == 0) {

@@ -86,7 +86,8 @@ class FakeFirmware:
     when sample j is produced) and echoed.  Knobs: ``skip`` (sample indices never sent: lost),
     ``corrupt_next`` (DATA frames with a flipped bit), ``nak`` (opcode -> result), ``flags_or``
     (extra device flags), ``vout_codes`` (a function of the sample index), ``fail_reads`` (raise
-    on read: unplugged), ``silent`` (stream stops: a stall)."""
+    on read: unplugged), ``silent`` (stream stops: a stall), ``trip_at`` (the watchdog trips at
+    the first frame from that sample index on: HV off, WATCHDOG_TRIPPED from that frame)."""
 
     def __init__(self, *, delay: int = 0, block: int = 1, clock: FakeClock | None = None,
                  start_idx: int = 1000, sample_rate_Hz: int = 20000,
@@ -122,6 +123,7 @@ class FakeFirmware:
         self.output_lag = lambda tag: 0  # samples an output reached the device after its slot
         self.fail_reads = False
         self.silent = False
+        self.trip_at: int | None = None
         self.reads = 0
         self.writes = 0
         self.is_open = True
@@ -243,6 +245,10 @@ class FakeFirmware:
                 continue
             codes += (self.vout_codes(j), self.applied[2])
             n += 1
+        if self.trip_at is not None and first >= self.trip_at:
+            self.trip_at = None
+            self.armed = False
+            self.flags_or |= int(Flag.WATCHDOG_TRIPPED)
         flags = self._flags()
         tag, slot, code = self.applied
         if self.echo and tag >= 0:

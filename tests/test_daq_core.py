@@ -424,3 +424,29 @@ def test_the_steady_refill_makes_one_object_a_block_on_a_port_object():
         refills, steady = d.stats.reads - refills0, d._steady_refills - steady0
         assert steady == refills == 800 // (4 * frames), (frames, steady, refills)
         assert extra == refills, (frames, extra, refills)  # the OUTPUT frame's bytes
+
+
+@pytest.mark.parametrize("frames", [2, 4])
+def test_a_watchdog_trip_inside_a_read_of_several_frames_fares_alike(frames):
+    """The firmware's watchdog trips at a frame in the middle of a read of several: the frames
+    before it and the frames after it (the C core keeps a steady read's frames in C) are counted,
+    skipped and used as on the Python core."""
+    seen = {}
+    for core in sorted(CORES):
+        d, clock, amp, fw = _writing(core, 4, 2, 40)
+        fw.frames_per_read = frames
+        for _ in range(8):
+            clock.wait()
+            amp.write_voltage(10.0)
+        trace = []
+        fw.trip_at = fw.k + 4 * frames + 4  # the second frame of the read after the next
+        for _ in range(60):
+            try:
+                k = clock.wait()
+                trace.append((k, d.read_vout(), d.cur_id, d.backlog_s(), d.armed))
+                amp.write_voltage(10.0)
+            except DriverError as exc:
+                trace.append(("error", str(exc)))
+        assert any(t[0] == "error" for t in trace), core  # the trip reached the driver
+        seen[core] = (trace, d.stats.as_dict(), vars(d.decoder.stats).copy(), _frames(d._frames))
+    assert seen["c"] == seen["python"]
