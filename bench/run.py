@@ -752,8 +752,9 @@ def _allocations(h0: dict, emu: dict) -> list[str]:
           "link one call a block is left, the OUTPUT frame's bytes handed to the link's `write` "
           "(a port object's API takes bytes). The null rig's own call a tick is the sample "
           "index its clock returns, an int above 256 (the HAL's `Clock.wait` returns an int; "
-          "the device clock's is the same call): the counts the loop keeps itself are floats, "
-          "which the interpreter's free list recycles."]
+          "the device clock's is the same call), and the fraction beyond it is the telemetry "
+          "block handed over every `loop.telemetry_block` ticks: the counts the loop keeps "
+          "itself are floats, which the interpreter's free list recycles."]
     return L
 
 
