@@ -704,10 +704,60 @@ fail:
     return got;
 }
 
+/* _use_frames' steps before the frames are set: the largest backlog (first0 .. last: the frames'
+ * first sample, the first frame's samples, the newest sample), the arrival reference, the
+ * newest sample; 0, or -1 with an exception. */
+static int span_begin(Core *self, long long first0, long long n0, long long last) {
+    long long backlog = last - first0 - n0 + 1, cur;
+    PyObject *st = PyObject_GetAttr((PyObject *)self, s_raw_stats);
+    if (st == NULL) return -1;
+    PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
+    int bad = mx == NULL || as_ll(mx, &cur) < 0;
+    Py_XDECREF(mx);
+    if (!bad && backlog > cur) {
+        PyObject *v = PyLong_FromLongLong(backlog);
+        bad = v == NULL || PyObject_SetAttr(st, s_max_backlog, v) < 0;
+        Py_XDECREF(v);
+    }
+    Py_DECREF(st);
+    if (bad) return -1;
+    if (self->t_ref != NULL && self->t_ref != Py_None) {
+        self->ref = PyFloat_AsDouble(self->t_ref);
+    } else {
+        PyObject *t = PyObject_CallNoArgs(self->now);
+        if (t == NULL) return -1;
+        self->ref = PyFloat_AsDouble(t);
+        Py_DECREF(t);
+    }
+    if (self->ref == -1.0 && PyErr_Occurred()) return -1;
+    self->last = last;
+    return 0;
+}
+
+/* ... and after: the sample-index offset at the stream's first frame, the progress report. */
+static int span_end(Core *self, long long first0) {
+    PyObject *me = (PyObject *)self;
+    if (self->k_off == NULL || self->k_off == Py_None) {
+        PyObject *nk = PyObject_GetAttr(me, s_next_k);
+        long long next_k;
+        int bad = nk == NULL || as_ll(nk, &next_k) < 0;
+        Py_XDECREF(nk);
+        if (bad) return -1;
+        PyObject *off = PyLong_FromLongLong(next_k - first0);
+        if (off == NULL) return -1;
+        Py_XSETREF(self->k_off, off);
+    }
+    if (self->progress_pending) {
+        PyObject *r = PyObject_CallMethodNoArgs(me, s_flush);
+        if (r == NULL) return -1;
+        Py_DECREF(r);
+    }
+    return 0;
+}
+
 /* SerialDaq._use_frames without a backlog to skip: the frames read become the ones the next
  * samples come from. */
 static int use_frames(Core *self) {
-    PyObject *me = (PyObject *)self;
     PyObject *frames = self->in_frames;
     if (frames == NULL || !PyList_Check(frames) || PyList_GET_SIZE(frames) == 0) {
         PyErr_SetString(PyExc_RuntimeError, "DAQ core: the refill read no frame");
@@ -727,49 +777,10 @@ static int use_frames(Core *self) {
     if (as_ll(PyTuple_GET_ITEM(b0, 0), &first0) < 0 || as_ll(PyTuple_GET_ITEM(b0, 1), &n0) < 0 ||
         as_ll(PyTuple_GET_ITEM(bl, 0), &firstl) < 0 || as_ll(PyTuple_GET_ITEM(bl, 1), &nl) < 0)
         goto fail;
-    long long last = firstl + nl - 1, backlog = last - first0 - n0 + 1;
-    PyObject *st = PyObject_GetAttr(me, s_raw_stats);
-    if (st == NULL) goto fail;
-    PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
-    long long cur;
-    int bad = mx == NULL || as_ll(mx, &cur) < 0;
-    Py_XDECREF(mx);
-    if (!bad && backlog > cur) {
-        PyObject *v = PyLong_FromLongLong(backlog);
-        bad = v == NULL || PyObject_SetAttr(st, s_max_backlog, v) < 0;
-        Py_XDECREF(v);
-    }
-    Py_DECREF(st);
-    if (bad) goto fail;
-    if (self->t_ref != NULL && self->t_ref != Py_None) {
-        self->ref = PyFloat_AsDouble(self->t_ref);
-    } else {
-        PyObject *t = PyObject_CallNoArgs(self->now);
-        if (t == NULL) goto fail;
-        self->ref = PyFloat_AsDouble(t);
-        Py_DECREF(t);
-    }
-    if (self->ref == -1.0 && PyErr_Occurred()) goto fail;
-    self->last = last;
+    if (span_begin(self, first0, n0, firstl + nl - 1) < 0) goto fail;
     Py_XSETREF(self->frames, frames);
     self->cframe = 0;
-    frames = NULL;
-    if (self->k_off == NULL || self->k_off == Py_None) {
-        PyObject *nk = PyObject_GetAttr(me, s_next_k);
-        long long next_k;
-        bad = nk == NULL || as_ll(nk, &next_k) < 0;
-        Py_XDECREF(nk);
-        if (bad) return -1;
-        PyObject *off = PyLong_FromLongLong(next_k - first0);
-        if (off == NULL) return -1;
-        Py_XSETREF(self->k_off, off);
-    }
-    if (self->progress_pending) {
-        PyObject *r = PyObject_CallMethodNoArgs(me, s_flush);
-        if (r == NULL) return -1;
-        Py_DECREF(r);
-    }
-    return 0;
+    return span_end(self, first0);
 fail:
     Py_XDECREF(frames);
     return -1;
@@ -792,52 +803,14 @@ static PyObject *cframe_list(Core *self, int in_use) {
 
 /* _use_frames for the frames the steady refill kept in C (use_frames' steps). */
 static int use_cframe(Core *self) {
-    PyObject *me = (PyObject *)self;
     const CFrame *f = self->cf[self->cnext];
     int nf = self->cf_n[self->cnext];
-    long long last = f[nf - 1].first + f[nf - 1].n - 1, cur;
-    long long backlog = last - f[0].first - f[0].n + 1;
-    PyObject *st = PyObject_GetAttr(me, s_raw_stats);
-    if (st == NULL) return -1;
-    PyObject *mx = PyObject_GetAttr(st, s_max_backlog);
-    int bad = mx == NULL || as_ll(mx, &cur) < 0;
-    Py_XDECREF(mx);
-    if (!bad && backlog > cur) {
-        PyObject *v = PyLong_FromLongLong(backlog);
-        bad = v == NULL || PyObject_SetAttr(st, s_max_backlog, v) < 0;
-        Py_XDECREF(v);
-    }
-    Py_DECREF(st);
-    if (bad) return -1;
-    if (self->t_ref != NULL && self->t_ref != Py_None) {
-        self->ref = PyFloat_AsDouble(self->t_ref);
-    } else {
-        PyObject *t = PyObject_CallNoArgs(self->now);
-        if (t == NULL) return -1;
-        self->ref = PyFloat_AsDouble(t);
-        Py_DECREF(t);
-    }
-    if (self->ref == -1.0 && PyErr_Occurred()) return -1;
-    self->last = last;
+    if (span_begin(self, f[0].first, f[0].n, f[nf - 1].first + f[nf - 1].n - 1) < 0) return -1;
+    long long first0 = f[0].first;
     Py_CLEAR(self->frames);
     self->cframe = 1;
     self->cnext = 1 - self->cnext;
-    if (self->k_off == NULL || self->k_off == Py_None) {
-        PyObject *nk = PyObject_GetAttr(me, s_next_k);
-        long long next_k;
-        bad = nk == NULL || as_ll(nk, &next_k) < 0;
-        Py_XDECREF(nk);
-        if (bad) return -1;
-        PyObject *off = PyLong_FromLongLong(next_k - f[0].first);
-        if (off == NULL) return -1;
-        Py_XSETREF(self->k_off, off);
-    }
-    if (self->progress_pending) {
-        PyObject *r = PyObject_CallMethodNoArgs(me, s_flush);
-        if (r == NULL) return -1;
-        Py_DECREF(r);
-    }
-    return 0;
+    return span_end(self, first0);
 }
 
 /* SerialDaq._refill's steady state, the same steps in the same order: connected, nothing

@@ -20,6 +20,7 @@ from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.hal import DriverError
+from tests.allocations import beyond_the_loop, uncounted
 from tests.serial_fakes import FakeFirmware
 from tests.test_daq import params
 
@@ -378,49 +379,14 @@ def test_the_steady_refill_makes_one_object_a_block_on_a_port_object():
     frame's bytes handed to the port's write; the DATA frames of a read are kept in C (1, 2 and 4
     frames a read).  The loop's own calls are counted with stand-ins and taken off."""
     ac = pytest.importorskip("gripperd._alloccount")
-    import gc
-    import itertools
-
     for frames in (1, 2, 4):
         d, clock, amp, fw = _writing("c", 4, 2, 40)
         fw.frames_per_read = frames
-        inner_read, inner_write = fw.read, fw.write
-
-        def read(size=1, _read=inner_read):
-            ac.pause()
-            try:
-                return _read(size)
-            finally:
-                ac.resume()
-
-        def write(data, _write=inner_write):
-            ac.pause()
-            try:
-                return _write(data)
-            finally:
-                ac.resume()
-
-        fw.read, fw.write = read, write
-
-        def count(wait, read_vout, write_voltage):
-            gc.disable()
-            ac.start()
-            try:
-                for _ in range(200):
-                    for _ in range(4):
-                        wait()
-                        read_vout()
-                        write_voltage(10.0)
-            finally:
-                n = ac.stop()
-                gc.enable()
-            return n
-
+        fw.read, fw.write = uncounted(ac, fw.read), uncounted(ac, fw.write)
         calls = clock.wait, daq.DaqReadout(d).read_vout, amp.write_voltage
-        stand_ins = itertools.count(10**6).__next__, (1.5).__float__, (10.0).__eq__
-        count(*calls)  # the steady state reached
+        beyond_the_loop(ac, calls, 200, 10.0)  # the steady state reached
         refills0, steady0 = d.stats.reads, d._steady_refills
-        extra = count(*calls) - count(*stand_ins)
+        extra = beyond_the_loop(ac, calls, 200, 10.0)
         refills, steady = d.stats.reads - refills0, d._steady_refills - steady0
         assert steady == refills == 800 // (4 * frames), (frames, steady, refills)
         assert extra == refills, (frames, extra, refills)  # the OUTPUT frame's bytes

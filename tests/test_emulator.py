@@ -4,9 +4,7 @@ the protocol, the simulated plant behind it, and the faults the link can have.""
 from __future__ import annotations
 
 import contextlib
-import gc
 import importlib.util
-import itertools
 import math
 import os
 import signal
@@ -31,6 +29,7 @@ from gripperd.drivers.sim import SimRig
 from gripperd.drivers.sios import AbsentInterferometer
 from gripperd.engine import LoopEngine
 from gripperd.supervisor import State
+from tests.allocations import beyond_the_loop
 from tests.conftest import ROOT
 
 RIG = ROOT / "config" / "rig.toml"
@@ -117,24 +116,9 @@ def test_the_steady_refill_allocates_nothing_over_the_pty(cfg, tmp_path):
         rig = rig_for(daq)
         rig.amplifier.enable()
         calls = rig.clock.wait, rig.readout.read_vout, rig.amplifier.write_voltage
-        stand_ins = itertools.count(10**6).__next__, (1.5).__float__, (30.0).__eq__
-
-        def count(wait, read, write) -> int:
-            gc.disable()
-            ac.start()
-            try:
-                for _ in range(250):
-                    for _ in range(4):
-                        wait()
-                        read()
-                        write(30.0)
-            finally:
-                n = ac.stop()
-                gc.enable()
-            return n
 
         def blocks() -> int:
-            return count(*calls) - count(*stand_ins)
+            return beyond_the_loop(ac, calls, 250, 30.0)
 
         blocks()  # the steady state reached
         steady0 = daq._steady_refills
