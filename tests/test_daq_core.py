@@ -5,6 +5,7 @@ trip."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import random
@@ -416,3 +417,42 @@ def test_a_watchdog_trip_inside_a_read_of_several_frames_fares_alike(frames):
         assert any(t[0] == "error" for t in trace), core  # the trip reached the driver
         seen[core] = (trace, d.stats.as_dict(), vars(d.decoder.stats).copy(), _frames(d._frames))
     assert seen["c"] == seen["python"]
+
+
+@pytest.mark.skipif(daq_core.CORE != "c", reason="the C core is not built")
+@pytest.mark.parametrize(("fault", "match"), [
+    ("full", "write timed out"),  # the peer reads nothing: the write waits, then times out
+    ("closed", "link lost.*Broken pipe.*HV forced off"),  # the peer is gone: the write fails
+    ("eof", "link lost.*returned no data.*HV forced off"),  # it stopped sending: the read ends
+])
+def test_the_descriptor_paths_errors_are_pyserials(fault, match):
+    """The steady refill on a descriptor (a socket pair standing in for the port's): its errors
+    are pyserial's, and come out as the driver's, as through pyserial's methods."""
+    import fcntl
+    import socket
+
+    d, clock, amp, fw = _steady("c")
+    ours, peer = socket.socketpair()
+    try:
+        ours.setblocking(False)
+        if fault == "full":
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    ours.send(b"\x55" * 65536)
+        elif fault == "closed":
+            peer.close()
+        else:
+            peer.shutdown(socket.SHUT_WR)
+        assert fcntl.fcntl(ours.fileno(), fcntl.F_GETFL) & os.O_NONBLOCK
+        d._port_fd, d._port_write_timeout_s, d._port_timeout_s = ours.fileno(), 0.02, 0.02
+        steady0 = d._steady_refills
+        with pytest.raises(DriverError, match=match):
+            for _ in range(8):
+                clock.wait()
+                amp.write_voltage(10.0)
+        lost = "link lost" in match
+        assert d.stats.disconnects == (1 if lost else 0) and d._steady_refills == steady0
+        assert d.connected is not lost and (not amp.enabled if lost else True)
+    finally:
+        ours.close()
+        peer.close()
