@@ -813,13 +813,6 @@ static int use_cframe(Core *self) {
     return span_end(self, first0);
 }
 
-/* SerialDaq._refill's steady state, the same steps in the same order: connected, nothing
- * fatal, no command awaiting its ACK, no fault; one run of queued outputs, nothing read ahead,
- * no backlog to skip.  Then: the clock read (_now), the OUTPUT frame and its write (_write:
- * Python, which maps the port's errors), the blocking read (_read), the DATA frame taken
- * (_take, or the decoder: _feed), a wait for more (_await_frames) when none came, and the
- * frames put to use (_use_frames).  False, with nothing done, anywhere else: the Python
- * refill then runs. */
 /* ---- the port's descriptor, read and written here (pyserial's POSIX port: the same system
  * calls as its read and write, without the bytes objects they make) */
 static double mono_s(void) {
@@ -949,11 +942,12 @@ static int note_read(Core *self, Py_ssize_t got) {
     return 0;
 }
 
-/* The read's bytes: a whole DATA frame is taken (kept in C), anything else goes through the
- * decoder (_feed, with a bytes object made of it when ``data`` is NULL); a malformed DATA frame
- * is counted (_pump). */
-static int take_read(Core *self, const uint8_t *p, Py_ssize_t n, PyObject *data) {
+/* The read's n bytes in rbuf: whole DATA frames are taken (kept in C), anything else goes
+ * through the decoder (_feed, a bytes object made of it); a malformed DATA frame is counted
+ * (_pump). */
+static int take_read(Core *self, Py_ssize_t n) {
     PyObject *me = (PyObject *)self;
+    const uint8_t *p = self->rbuf;
     /* whole, valid DATA frames only (at most CF_MAX), the decoder idle: each frame as the
      * decoder would hand it on (_feed), into cf[cnext] */
     uint8_t raws[CF_MAX][DAQ_MAX_ENCODED];
@@ -996,13 +990,20 @@ static int take_read(Core *self, const uint8_t *p, Py_ssize_t n, PyObject *data)
         self->direct = 0;
         return 0;
     }
-    PyObject *b = data != NULL ? Py_NewRef(data) : PyBytes_FromStringAndSize((const char *)p, n);
+    PyObject *b = PyBytes_FromStringAndSize((const char *)p, n);
     if (b == NULL) return -1;
     int bad = call_method1(me, s_feed, b);
     Py_DECREF(b);
     return bad;
 }
 
+/* SerialDaq._refill's steady state, the same steps in the same order: connected, nothing
+ * fatal, no command awaiting its ACK, no fault; one run of queued outputs, nothing read ahead,
+ * no backlog to skip.  Then: the clock read (_now), the OUTPUT frame and its write (_write), the
+ * blocking read (_read), both on the port's descriptor or through its methods (its errors
+ * mapped by _port_error), the DATA frames taken (kept here, or the decoder: _feed), a wait for
+ * more (_await_frames) when none came, and the frames put to use (_use_frames).  False, with
+ * nothing done, anywhere else: the Python refill then runs. */
 static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
     PyObject *me = (PyObject *)self;
     if (!self->connected || self->q_n <= 0 || self->skip_backlog || self->q_runs == NULL ||
@@ -1050,7 +1051,7 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
             goto done;
         }
         if (note_read(self, got) < 0) goto done;
-        if (got > 0 && take_read(self, self->rbuf, got, NULL) < 0) goto done;
+        if (got > 0 && take_read(self, got) < 0) goto done;
     } else { /* any other port object: through its write and read */
         data = output_frame(self, seq, self->q_first, n);
         if (data == NULL) goto done;
@@ -1061,7 +1062,7 @@ static PyObject *Core_refill_steady(Core *self, PyObject *Py_UNUSED(ignored)) {
         if (got < 0) goto done;
         if (data != NULL) { /* longer than rbuf: the decoder's */
             if (call_method1(me, s_feed, data) < 0) goto done;
-        } else if (got > 0 && take_read(self, self->rbuf, got, NULL) < 0) {
+        } else if (got > 0 && take_read(self, got) < 0) {
             goto done;
         }
     }
