@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from gripperd import allocations
 from gripperd.config import Config, load_config
 from gripperd.drivers import daq_core
 from gripperd.drivers import daq_protocol as dp
@@ -327,40 +328,17 @@ def run_stamped(engine: Any, n: int, held: list[int] | None = None,
 
 
 def count_allocations(engine: Any, n: int, link: Any = None) -> float | None:
-    """Allocator calls a tick over ``n`` ticks of ``engine`` (gripperd/_alloccount.c: this
+    """Allocator calls a tick over ``n`` ticks of ``engine`` (gripperd.allocations: this
     thread's, the collector off); with ``link``, its read and write left out (the scripted link
     stands in for the operating system's side of a port).  None without the counter."""
-    try:
-        from gripperd import _alloccount as ac
-    except ImportError:
+    if allocations.counter() is None:
         return None
-    inner = (link.read, link.write) if link is not None else None
-    if inner is not None:
-        def read(size: int = 1) -> bytes:
-            ac.pause()
-            try:
-                return inner[0](size)
-            finally:
-                ac.resume()
-
-        def write(data: bytes) -> int:
-            ac.pause()
-            try:
-                return inner[1](data)
-            finally:
-                ac.resume()
-
-        link.read, link.write = read, write
-    gc.disable()
+    if link is not None:
+        link.read, link.write = allocations.uncounted(link.read), allocations.uncounted(link.write)
     try:
-        ac.start()
-        try:
-            engine.run(n)
-        finally:
-            calls = ac.stop()
+        calls = allocations.count(lambda: engine.run(n))
     finally:
-        gc.enable()
-        if inner is not None:
+        if link is not None:
             del link.read, link.write  # the class's methods again
     return calls / n
 

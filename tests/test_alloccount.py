@@ -1,23 +1,23 @@
-"""The allocator-call counter (gripperd/_alloccount.c) the "no allocation" figures are measured
-with: it counts what allocates, not what the free lists recycle, leaves out what runs paused,
-and puts the allocators back."""
+"""The allocator-call counter (gripperd/_alloccount.c, through gripperd/allocations.py) the "no
+allocation" figures are measured with: it counts what allocates, not what the free lists
+recycle, leaves out what runs paused, and puts the allocators back."""
 
-import importlib.util
+import gc
 
 import pytest
 
-if importlib.util.find_spec("gripperd._alloccount") is None:
+from gripperd import allocations
+
+if allocations.counter() is None:
     pytest.skip("gripperd._alloccount not built", allow_module_level=True)
 
-from gripperd import _alloccount as ac
+from gripperd import _alloccount as ac  # noqa: E402
 
 
 def _count(fn) -> int:
-    ac.start()
-    try:
-        fn()
-    finally:
-        n = ac.stop()
+    enabled = gc.isenabled()
+    n = allocations.count(fn)
+    assert gc.isenabled() == enabled  # the collector as it was
     return n
 
 
@@ -57,6 +57,8 @@ def test_pause_leaves_out_and_resume_counts_again() -> None:
 
     assert _count(paused) == 0
     assert _count(lambda: (ac.pause(), ac.resume(), bytes(100))) >= 1
+    quiet = allocations.uncounted(lambda n: [bytes(100) for _ in range(n)])
+    assert _count(lambda: quiet(100)) == 0
 
 
 def test_stop_puts_the_allocators_back_and_bad_calls_are_refused() -> None:

@@ -16,12 +16,13 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gripperd.allocations import uncounted
 from gripperd.drivers import daq, daq_core, hvamp
 from gripperd.drivers import daq_protocol as dp
 from gripperd.drivers.daq_protocol import CODE_MAX, CODE_MIN
 from gripperd.drivers.daq_protocol import DeviceFlag as Flag
 from gripperd.drivers.hal import DriverError
-from tests.allocations import beyond_the_loop, uncounted
+from tests.allocations import beyond_the_loop
 from tests.serial_fakes import FakeFirmware
 from tests.test_daq import params
 
@@ -379,15 +380,15 @@ def test_the_steady_refill_makes_one_object_a_block_on_a_port_object():
     left out of the count), the C core's steady refill makes one object a block, the OUTPUT
     frame's bytes handed to the port's write; the DATA frames of a read are kept in C (1, 2 and 4
     frames a read).  The loop's own calls are counted with stand-ins and taken off."""
-    ac = pytest.importorskip("gripperd._alloccount")
+    pytest.importorskip("gripperd._alloccount")
     for frames in (1, 2, 4):
         d, clock, amp, fw = _writing("c", 4, 2, 40)
         fw.frames_per_read = frames
-        fw.read, fw.write = uncounted(ac, fw.read), uncounted(ac, fw.write)
+        fw.read, fw.write = uncounted(fw.read), uncounted(fw.write)
         calls = clock.wait, daq.DaqReadout(d).read_vout, amp.write_voltage
-        beyond_the_loop(ac, calls, 200, 10.0)  # the steady state reached
+        beyond_the_loop(calls, 200, 10.0)  # the steady state reached
         refills0, steady0 = d.stats.reads, d._steady_refills
-        extra = beyond_the_loop(ac, calls, 200, 10.0)
+        extra = beyond_the_loop(calls, 200, 10.0)
         refills, steady = d.stats.reads - refills0, d._steady_refills - steady0
         assert steady == refills == 800 // (4 * frames), (frames, steady, refills)
         assert extra == refills, (frames, extra, refills)  # the OUTPUT frame's bytes

@@ -4,7 +4,6 @@ the protocol, the simulated plant behind it, and the faults the link can have.""
 from __future__ import annotations
 
 import contextlib
-import importlib.util
 import math
 import os
 import signal
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gripperd import allocations
 from gripperd.config import load_config
 from gripperd.drivers import daq_core, hal
 from gripperd.drivers import daq_protocol as dp
@@ -104,9 +104,8 @@ def test_the_steady_refill_allocates_nothing_over_the_pty(cfg, tmp_path):
     loop with stand-ins that allocate as the loop's own calls must (a new int a tick: the sample
     index) and is taken off.  Through the port's methods (pyserial's read and write) the same
     loop makes objects every block."""
-    if daq_core.CORE != "c" or importlib.util.find_spec("gripperd._alloccount") is None:
+    if daq_core.CORE != "c" or allocations.counter() is None:
         pytest.skip("the C core or the allocation counter is not built")
-    from gripperd import _alloccount as ac
 
     with emulator_process(tmp_path) as (link, proc):
         assert proc.stdout.readline().strip() == str(link)
@@ -118,7 +117,7 @@ def test_the_steady_refill_allocates_nothing_over_the_pty(cfg, tmp_path):
         calls = rig.clock.wait, rig.readout.read_vout, rig.amplifier.write_voltage
 
         def blocks() -> int:
-            return beyond_the_loop(ac, calls, 250, 30.0)
+            return beyond_the_loop(calls, 250, 30.0)
 
         blocks()  # the steady state reached
         steady0 = daq._steady_refills
